@@ -1,0 +1,316 @@
+"""The ``feedd`` command: the composition root (the one place that knows feedd, the API and drivers).
+
+feedd demo --bites 10 --food rice --seed 1 [--realtime] [--json]   a whole simulated meal, headless
+feedd run [--config FILE] [--host H] [--port P]                    the daemon (sim in real time)
+feedd check-config FILE                                            validate a config file
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import os
+import signal
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from feedd.commands import Command, CommandKind, CommandSource
+from feedd.config import Config, load_config, parse_config
+from feedd.errors import ConfigError
+from feedd.events import EventKind
+from feedd.meal.machine import State
+
+log = logging.getLogger("feedd")
+
+
+def _with(config: Config, section: str, **changes: Any) -> Config:
+    """A copy of ``config`` with fields of one section replaced, validated again."""
+    data = config.model_dump(mode="json")
+    data[section] = {**data[section], **changes}
+    return parse_config(data, origin="command line")
+
+
+def _config_from_args(args: argparse.Namespace) -> Config:
+    config = load_config(Path(args.config) if args.config else None)
+    if getattr(args, "data_dir", None):
+        config = _with(config, "store", data_dir=str(args.data_dir))
+    return config
+
+
+# ---------------------------------------------------------------------------- demo
+
+
+async def run_demo(config: Config, bites: int, *, sim_timeout_per_bite: float = 120.0) -> dict[str, Any]:
+    """Run one meal of ``bites`` bites, acting as a person who says go whenever the robot waits."""
+    from feedd.daemon import Daemon
+
+    daemon = Daemon(config)
+    wall0 = time.perf_counter()
+    await daemon.start()
+    bus = daemon.bus
+    sub = bus.subscribe(maxsize=100_000)
+    controller = daemon.controller
+    clock = daemon.driver.clock
+    sim0 = clock.now()
+    bite_events: list[dict[str, Any]] = []
+    scoop_events: list[dict[str, Any]] = []
+    faults: list[dict[str, Any]] = []
+    meal_id = ""
+    try:
+        result = await daemon.submit(Command(CommandKind.START_MEAL, CommandSource.CLI))
+        if not result.accepted:
+            raise RuntimeError(f"start_meal refused: {result.reason}")
+        deadline = clock.now() + sim_timeout_per_bite * (bites + 1)
+        while len(bite_events) < bites:
+            event = await asyncio.wait_for(sub.get(), timeout=600)
+            if event is None or clock.now() > deadline:
+                raise RuntimeError("the demo did not finish in time")
+            if event.kind is EventKind.MEAL and event.data.get("action") == "started":
+                meal_id = event.data["meal_id"]
+            elif event.kind is EventKind.BITE:
+                bite_events.append(event.data)
+                _progress(event.data, bites)
+            elif event.kind is EventKind.SCOOP:
+                scoop_events.append(event.data)
+            elif event.kind is EventKind.FAULT:
+                faults.append(event.data)
+            elif event.kind is EventKind.STATE:
+                state = State(event.data["state"])
+                if state is State.FAULT:
+                    raise RuntimeError(f"fault: {controller.fault_message}")
+                if _waits_for_go(controller.state, controller.meal is not None, config):
+                    if len(bite_events) >= bites and state is State.IDLE:
+                        break
+                    await daemon.submit(Command(CommandKind.GO, CommandSource.CLI))
+        # finish the last retreat, then close the meal
+        while controller.state is not State.IDLE:
+            event = await asyncio.wait_for(sub.get(), timeout=600)
+            if (
+                event is not None
+                and event.kind is EventKind.STATE
+                and event.data["state"] == State.FAULT.value
+            ):
+                raise RuntimeError(f"fault: {controller.fault_message}")
+            if controller.state is State.AWAITING_GO:
+                await daemon.submit(Command(CommandKind.GO, CommandSource.CLI))
+        await daemon.submit(Command(CommandKind.END_MEAL, CommandSource.CLI))
+        sim_elapsed = clock.now() - sim0
+    finally:
+        sub.close()
+        await daemon.stop()
+    wall = time.perf_counter() - wall0
+    meal = daemon.store.get_meal(meal_id) if meal_id else None
+    return _summary(config, bite_events, scoop_events, faults, sim_elapsed, wall, meal, daemon.store.path)
+
+
+def _waits_for_go(state: State, meal_open: bool, config: Config) -> bool:
+    if config.meal.autonomy.value == "auto":
+        return False
+    return state is State.AWAITING_GO or (state is State.IDLE and meal_open)
+
+
+def _progress(bite: dict[str, Any], total: int) -> None:
+    err = bite.get("mouth_error_m")
+    grams = bite.get("true_grams")
+    print(
+        f"bite {bite['bite_index']}/{total}: {bite['result']}"
+        + (f", {grams:.2f} g" if grams is not None else "")
+        + f", re-scoops {bite['rescoops']}"
+        + (f", spoon {100 * err:.1f} cm from the mouth" if err is not None else ""),
+        file=sys.stderr,
+        flush=True,
+    )
+
+
+def _summary(
+    config: Config,
+    bites: list[dict[str, Any]],
+    scoops: list[dict[str, Any]],
+    faults: list[dict[str, Any]],
+    sim_s: float,
+    wall_s: float,
+    meal: Any,
+    log_path: Path,
+) -> dict[str, Any]:
+    taken = [b for b in bites if b["result"] == "taken"]
+    errors = [b["mouth_error_m"] for b in taken if b.get("mouth_error_m") is not None]
+    true_g = [b["true_grams"] for b in taken if b.get("true_grams") is not None]
+    est_g = [b["estimated_grams"] for b in taken if b.get("estimated_grams") is not None]
+    path = sum(b.get("path_length_m", 0.0) for b in bites)
+    return {
+        "food": config.driver.settings.get("food", "rice"),
+        "seed": config.driver.seed,
+        "autonomy": config.meal.autonomy.value,
+        "bites": len(bites),
+        "bites_taken": len(taken),
+        "grams_per_bite_true": round(statistics.mean(true_g), 2) if true_g else None,
+        "grams_per_bite_estimated": round(statistics.mean(est_g), 2) if est_g else None,
+        "grams_total_true": round(sum(true_g), 2),
+        "rescoops": sum(b["rescoops"] for b in bites),
+        "scoops": len(scoops),
+        "mouth_error_mean_m": round(statistics.mean(errors), 4) if errors else None,
+        "mouth_error_max_m": round(max(errors), 4) if errors else None,
+        "spoon_path_m": round(path, 3),
+        "grams_per_metre": round(sum(true_g) / path, 2) if path > 0 and true_g else None,
+        "sim_time_s": round(sim_s, 2),
+        "wall_time_s": round(wall_s, 2),
+        "real_time_factor": round(sim_s / wall_s, 2) if wall_s > 0 else None,
+        "faults": faults,
+        "logged_bites": len(meal.bites) if meal is not None else 0,
+        "meal_log": str(log_path),
+        "per_bite": [
+            {
+                "bite": b["bite_index"],
+                "result": b["result"],
+                "true_grams": b.get("true_grams"),
+                "estimated_grams": b.get("estimated_grams"),
+                "rescoops": b["rescoops"],
+                "mouth_error_m": b.get("mouth_error_m"),
+            }
+            for b in bites
+        ],
+    }
+
+
+def _print_summary(summary: dict[str, Any]) -> None:
+    def cm(v: float | None) -> str:
+        return "n/a" if v is None else f"{100 * v:.1f} cm"
+
+    print(f"meal of {summary['food']} (seed {summary['seed']}, autonomy {summary['autonomy']})")
+    print(f"  bites taken      {summary['bites_taken']} of {summary['bites']}")
+    print(
+        f"  grams per bite   {summary['grams_per_bite_true']} g true, {summary['grams_per_bite_estimated']} g estimated"
+    )
+    print(f"  re-scoops        {summary['rescoops']} ({summary['scoops']} scoops)")
+    print(
+        f"  spoon to mouth   mean {cm(summary['mouth_error_mean_m'])}, max {cm(summary['mouth_error_max_m'])}"
+    )
+    print(f"  spoon path       {summary['spoon_path_m']} m ({summary['grams_per_metre']} g/m)")
+    print(
+        f"  time             {summary['sim_time_s']} s sim in {summary['wall_time_s']} s wall "
+        f"(x{summary['real_time_factor']})"
+    )
+    print(f"  meal log         {summary['meal_log']} ({summary['logged_bites']} bites logged)")
+    for b in summary["per_bite"]:
+        err = b["mouth_error_m"]
+        print(
+            f"    bite {b['bite']:2d}  {b['result']:9s} true {b['true_grams']} g  est {b['estimated_grams']} g  "
+            f"re-scoops {b['rescoops']}  spoon-mouth {cm(err)}"
+        )
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    config = _config_from_args(args)
+    settings = dict(config.driver.settings)
+    settings["food"] = args.food
+    if args.head_motion:
+        settings["head_motion"] = args.head_motion
+    config = _with(config, "driver", realtime=bool(args.realtime), seed=args.seed, settings=settings)
+    if args.autonomy:
+        config = _with(config, "meal", autonomy=args.autonomy)
+    summary = asyncio.run(run_demo(config, args.bites))
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        _print_summary(summary)
+    return 0 if summary["bites_taken"] == summary["bites"] else 1
+
+
+# ---------------------------------------------------------------------------- run
+
+
+async def serve(config: Config) -> None:
+    from feedd.daemon import Daemon
+
+    daemon = Daemon(config)
+    await daemon.start()
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    server_task = None
+    try:
+        from api.server import serve_api  # the API joins the daemon when it is installed
+
+        server_task = asyncio.create_task(serve_api(daemon, config, stop))
+    except ImportError:
+        log.warning("the API is not installed: running the daemon without it")
+    print(f"feedd running (driver {config.driver.name}); Ctrl-C stops it", file=sys.stderr, flush=True)
+    await stop.wait()
+    if server_task is not None:
+        await server_task
+    await daemon.stop()
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    config = _config_from_args(args)
+    api_changes: dict[str, Any] = {}
+    if args.host:
+        api_changes["host"] = args.host
+    if args.port is not None:
+        api_changes["port"] = args.port
+    if api_changes:
+        config = _with(config, "api", **api_changes)
+    asyncio.run(serve(config))
+    return 0
+
+
+def cmd_check_config(args: argparse.Namespace) -> int:
+    try:
+        config = load_config(Path(args.file), environ={})
+    except ConfigError as err:
+        print(err.message, file=sys.stderr)
+        return 2
+    print(f"{args.file}: ok (driver {config.driver.name}, autonomy {config.meal.autonomy.value})")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="feedd", description="Assistive feeding robot daemon")
+    parser.add_argument("--log-level", default=os.environ.get("FEEDD_LOG_LEVEL", "WARNING"))
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    demo = sub.add_parser("demo", help="run a whole simulated meal headless and print a summary")
+    demo.add_argument("--bites", type=int, default=3)
+    demo.add_argument("--food", choices=["rice", "peanuts"], default="rice")
+    demo.add_argument("--seed", type=int, default=1)
+    demo.add_argument("--realtime", action="store_true", help="pace the sim to wall-clock time")
+    demo.add_argument("--json", action="store_true", help="print the summary as JSON")
+    demo.add_argument("--head-motion", choices=["still", "drift", "look_around", "lean_in"], default=None)
+    demo.add_argument("--autonomy", choices=["step", "bite", "auto"], default=None)
+    demo.add_argument("--config", default=None)
+    demo.add_argument("--data-dir", default=None)
+    demo.set_defaults(func=cmd_demo)
+
+    run = sub.add_parser("run", help="run the daemon with its API and dashboard")
+    run.add_argument("--config", default=None)
+    run.add_argument("--host", default=None)
+    run.add_argument("--port", type=int, default=None)
+    run.add_argument("--data-dir", default=None)
+    run.set_defaults(func=cmd_run)
+
+    check = sub.add_parser("check-config", help="validate a config file and say what is wrong")
+    check.add_argument("file")
+    check.set_defaults(func=cmd_check_config)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
+    )
+    try:
+        return int(args.func(args))
+    except ConfigError as err:
+        print(err.message, file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,294 @@
+"""feedd's configuration: strict pydantic models, loaded from TOML, overridable by FEEDD_* variables.
+
+Strict means an unknown or mistyped key is an error that names its path (``meal.max_rescoops``), and
+values are not coerced from strings. Every safety-relevant field states its unit and why its default
+is what it is. Environment overrides use double underscores for nesting:
+``FEEDD_MEAL__AUTONOMY=auto`` or ``FEEDD_CONTROL__TICK_HZ=60``; the value is read as a TOML value
+(``5``, ``true``, ``"auto"``, ``[0.1, 0.2]``) and, failing that, as a plain string.
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from collections.abc import Mapping
+from enum import StrEnum
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from feedd.errors import ConfigError
+from feedd.inputs.settings import InputsConfig
+
+DEFAULT_CONFIG_PATH = Path(__file__).resolve().parent.parent / "config" / "default.toml"
+
+Vec3 = tuple[float, float, float]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+
+class Autonomy(StrEnum):
+    STEP = "step"  # every robot motion waits for go (the drinking paper's seven go-gated sub-tasks)
+    BITE = "bite"  # one go per bite
+    AUTO = "auto"  # auto-continue timers
+
+
+class ScoopPolicy(StrEnum):
+    RANDOM = "random"  # uniform in the scoop rectangle (the feeding paper: more food per bite)
+    FIXED = "fixed"
+
+
+class DriverConfig(Strict):
+    name: str = Field("pybullet", description="Entry-point name in the group feedd.drivers.")
+    realtime: bool = Field(
+        True,
+        description="Run the sim at wall-clock speed (for a person watching); false = as fast as possible.",
+    )
+    seed: int = Field(1, description="Seed of everything random in the driver and the scoop location.")
+    settings: dict[str, Any] = Field(
+        default_factory=dict, description="The driver's own table, validated strictly by the driver."
+    )
+
+
+class ControlConfig(Strict):
+    tick_hz: float = Field(
+        60.0,
+        ge=20.0,
+        le=500.0,
+        description="Control ticks per second (Hz). 60 Hz is ADA's heartbeat rate; each tick moves the "
+        "spoon at most speed/tick_hz, so a halt stops within one tick.",
+    )
+    motion_event_every: int = Field(
+        6, ge=1, le=1000, description="Publish motion progress every N ticks (telemetry, 10 Hz at 60 Hz)."
+    )
+
+
+class MealSettings(Strict):
+    """The caregiver's settings of a profile (changeable only while the robot is not moving)."""
+
+    autonomy: Autonomy = Field(Autonomy.BITE, description="step, bite or auto.")
+    auto_continue_s: float = Field(
+        3.0,
+        ge=0.0,
+        le=99.0,
+        description="Seconds before an automatic go in auto mode (ADA: 3 s; Mealtime Partner 0-99 s).",
+    )
+    max_rescoops: int = Field(
+        3,
+        ge=0,
+        le=10,
+        description="Re-scoops while the spoon check says the scoop is short, before delivering anyway.",
+    )
+    spoon_threshold: float = Field(
+        0.5,
+        ge=0.05,
+        le=0.99,
+        description="Histogram correlation below which the scoop counts as enough food (the feeding paper: 0.5).",
+    )
+    distance_to_mouth_m: float = Field(
+        0.02, ge=0.01, le=0.10, description="Where the spoon stops in front of the mouth, m (ADA 1-10 cm)."
+    )
+    stand_off_m: float = Field(
+        0.20,
+        ge=0.10,
+        le=0.35,
+        description="Stand-off pose in front of the mouth, m (the drinking paper: 20 cm).",
+    )
+    speed_far_mps: float = Field(
+        0.15, ge=0.02, le=0.25, description="Spoon speed away from the face, m/s (ADA: 0.15 m/s)."
+    )
+    speed_near_mps: float = Field(
+        0.06,
+        ge=0.02,
+        le=0.15,
+        description="Spoon speed at the face, m/s (ADA: 0.06 m/s; settable 2-15 cm/s).",
+    )
+    near_face_m: float = Field(
+        0.25,
+        ge=0.05,
+        le=0.5,
+        description="Distance from the mouth inside which the spoon slows toward speed_near, m.",
+    )
+    scoop_policy: ScoopPolicy = Field(ScoopPolicy.RANDOM, description="random or fixed scoop location.")
+    scoop_speed_factor: float = Field(
+        0.2, ge=0.05, le=1.0, description="Replay speed of the demonstrated scoop (the feeding paper: 1/5)."
+    )
+    bite_timeout_s: float = Field(
+        20.0, ge=2.0, le=300.0, description="Seconds at the mouth without a bite before the spoon goes back."
+    )
+
+    @model_validator(mode="after")
+    def _near_not_faster(self) -> MealSettings:
+        if self.speed_near_mps > self.speed_far_mps:
+            raise ValueError("speed_near_mps must not exceed speed_far_mps (the spoon slows near the face)")
+        return self
+
+
+class SafetyConfig(Strict):
+    workspace_min: Vec3 = Field(
+        (-0.10, -0.60, 0.005),
+        description="Lower corner of the box the spoon must stay in, m, base frame (z: the table top is 0; "
+        "the spoon dips into the bowl, whose floor is 6 mm up).",
+    )
+    workspace_max: Vec3 = Field(
+        (0.95, 0.60, 0.80), description="Upper corner of the spoon's box, m, base frame."
+    )
+    base_keep_away_m: float = Field(
+        0.22,
+        ge=0.0,
+        le=0.5,
+        description="Radius around the base's z axis the spoon is kept out of, m "
+        "(the feeding paper: near the base the greedy planner falls into joint-limit minima).",
+    )
+    mouth_max_age_s: float = Field(
+        0.6, gt=0.0, le=5.0, description="A mouth estimate older than this is stale: the approach holds, s."
+    )
+    face_lost_retreat_s: float = Field(
+        5.0,
+        gt=0.0,
+        le=60.0,
+        description="Without a fresh mouth estimate this long, the approach retreats, s.",
+    )
+    motion_timeout_s: float = Field(
+        30.0, gt=0.0, le=300.0, description="A single motion that takes longer than this faults, s."
+    )
+    stall_s: float = Field(3.0, gt=0.0, le=60.0, description="No progress for this long = stalled motion, s.")
+
+
+class PosesConfig(Strict):
+    """Taught positions in the base frame (Obi's Teach button): where things are on this table."""
+
+    home_joints: tuple[float, ...] = Field(
+        (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785),
+        description="Resting joint angles, rad: spoon level and clear.",
+    )
+    bowl_scoop_center: Vec3 = Field(
+        (0.45, -0.20, 0.03), description="Centre of the scoop area on the food, m."
+    )
+    scoop_rectangle_m: tuple[float, float] = Field(
+        (0.06, 0.03), description="Scoop area, x by y, m (the feeding paper: 6 cm x 3 cm)."
+    )
+    above_bowl: Vec3 = Field((0.45, -0.20, 0.15), description="Spoon position above the bowl, m.")
+    spoon_calibration: Vec3 = Field(
+        (0.40, 0.10, 0.15),
+        description="Spoon position over the light table for the empty-spoon calibration, m.",
+    )
+    delivery_fallback: Vec3 = Field(
+        (0.70, 0.10, 0.40),
+        description="Taught delivery point used when no face is seen at the start of a bite, m.",
+    )
+
+
+class SpoonVisionConfig(Strict):
+    grams_intercept: float = Field(9.0, description="Linear regression correlation -> grams: intercept, g.")
+    grams_slope: float = Field(-9.0, description="Linear regression correlation -> grams: slope, g per unit.")
+    empty_logit_intercept: float = Field(-12.0, description="Logistic 'spoon is empty' on the correlation.")
+    empty_logit_slope: float = Field(15.0, description="Logistic slope; empty when p > 0.5.")
+    check_frames: int = Field(3, ge=1, le=20, description="Spoon frames averaged for one check.")
+
+
+class VisionConfig(Strict):
+    spoon: SpoonVisionConfig = SpoonVisionConfig()
+    scene_rate_hz: float = Field(
+        5.0, ge=0.0, le=60.0, description="Scene camera rate while tracking the mouth, Hz."
+    )
+    spoon_rate_hz: float = Field(10.0, ge=0.0, le=60.0, description="Spoon camera rate while checking, Hz.")
+
+
+class StoreConfig(Strict):
+    data_dir: str = Field("~/.local/share/feedd", description="Where the meal log (SQLite) lives.")
+
+
+class ApiConfig(Strict):
+    host: str = Field("127.0.0.1", description="Bind address; a non-loopback bind needs tokens.")
+    port: int = Field(8000, ge=0, le=65535)
+    viewer_tokens: tuple[str, ...] = ()
+    operator_tokens: tuple[str, ...] = ()
+    cors_origins: tuple[str, ...] = ()
+
+
+class Config(Strict):
+    driver: DriverConfig = DriverConfig()
+    control: ControlConfig = ControlConfig()
+    meal: MealSettings = MealSettings()
+    safety: SafetyConfig = SafetyConfig()
+    poses: PosesConfig = PosesConfig()
+    vision: VisionConfig = VisionConfig()
+    store: StoreConfig = StoreConfig()
+    api: ApiConfig = ApiConfig()
+    inputs: InputsConfig = InputsConfig()
+
+    @property
+    def data_dir(self) -> Path:
+        return Path(os.path.expanduser(self.store.data_dir))
+
+
+def _format_errors(err: ValidationError, origin: str) -> str:
+    lines = []
+    for e in err.errors():
+        path = ".".join(str(p) for p in e["loc"]) or "(top level)"
+        msg = "unknown key" if e["type"] == "extra_forbidden" else e["msg"]
+        lines.append(f"{path}: {msg}")
+    return f"invalid configuration ({origin}):\n  " + "\n  ".join(lines)
+
+
+def _parse_env_value(raw: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        return raw
+
+
+def env_overrides(environ: Mapping[str, str]) -> dict[str, Any]:
+    tree: dict[str, Any] = {}
+    for key, raw in environ.items():
+        if not key.startswith("FEEDD_") or key in ("FEEDD_CONFIG",):
+            continue
+        path = key[len("FEEDD_") :].lower().split("__")
+        node = tree
+        for part in path[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"environment override {key} conflicts with another override")
+        node[path[-1]] = _parse_env_value(raw)
+    return tree
+
+
+def _merge(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def parse_config(data: Mapping[str, Any], origin: str = "config") -> Config:
+    import json
+
+    try:
+        # JSON mode: tuples accept lists (TOML has no tuples) while strictness still refuses "5" for 5.
+        return Config.model_validate_json(json.dumps(data))
+    except ValidationError as err:
+        raise ConfigError(_format_errors(err, origin)) from None
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"invalid configuration ({origin}): {err}") from None
+
+
+def load_config(path: Path | None = None, environ: Mapping[str, str] | None = None) -> Config:
+    """Load ``path`` (default: config/default.toml) with FEEDD_* overrides applied on top."""
+    environ = os.environ if environ is None else environ
+    if path is None and environ.get("FEEDD_CONFIG"):
+        path = Path(environ["FEEDD_CONFIG"])
+    path = path or DEFAULT_CONFIG_PATH
+    try:
+        data = tomllib.loads(path.read_text()) if path.exists() or path != DEFAULT_CONFIG_PATH else {}
+    except FileNotFoundError:
+        raise ConfigError(f"config file not found: {path}") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: not valid TOML: {err}") from None
+    return parse_config(_merge(data, env_overrides(environ)), origin=str(path))

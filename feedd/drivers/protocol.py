@@ -1,0 +1,242 @@
+"""What the meal controller needs of a robot: an arm, its cameras and a clock.
+
+A driver (the PyBullet sim, or a hardware plugin from another distribution) implements these
+protocols and is found by its entry-point name in the group ``feedd.drivers`` (see registry.py).
+
+Threading contract. The controller calls everything here from the asyncio event loop thread.
+Calls marked *non-blocking* must return in well under a millisecond: they read or write a slot
+that the driver's own owner thread (the sim's physics thread, a hardware I/O thread) fills or
+drains. ``halt`` must be safe to call from any thread and take effect within one control tick.
+
+Units are SI, poses are in the robot base frame, quaternions are (x, y, z, w).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from feedd.errors import FeeddError
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class JointState:
+    """Arm joint angles (rad) and velocities (rad/s) of the controlled joints, at clock time ``stamp``."""
+
+    positions: FloatArray
+    velocities: FloatArray
+    stamp: float
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    lower: FloatArray  # rad
+    upper: FloatArray  # rad
+    max_velocity: FloatArray  # rad/s
+
+
+@runtime_checkable
+class KinematicModel(Protocol):
+    """Pure kinematics of the arm with its tool: thread-safe, no I/O, callable anywhere.
+
+    The tool point is the centre of the spoon bowl (or the grasp point of the gripper when no spoon
+    is mounted); its frame has z along the spoon's up normal and x along the spoon handle, pointing
+    away from the hand. "Level" means tool z parallel to base z.
+    """
+
+    @property
+    def dof(self) -> int: ...
+
+    @property
+    def limits(self) -> JointLimits: ...
+
+    def tool_pose(self, q: FloatArray) -> FloatArray:
+        """4x4 homogeneous transform of the tool frame in the base frame."""
+        ...
+
+    def jacobian(self, q: FloatArray) -> FloatArray:
+        """6 x dof geometric Jacobian of the tool point: rows 0-2 linear (m/rad), rows 3-5 angular."""
+        ...
+
+
+class Health(StrEnum):
+    OK = "ok"
+    DEGRADED = "degraded"
+    FAULT = "fault"
+    DISCONNECTED = "disconnected"
+
+
+@dataclass(frozen=True)
+class HealthReport:
+    status: Health
+    detail: str = ""
+
+
+@runtime_checkable
+class Arm(Protocol):
+    @property
+    def kinematics(self) -> KinematicModel: ...
+
+    async def enable(self) -> None:
+        """Power the arm and accept joint commands. Clears a previous halt."""
+        ...
+
+    def halt(self) -> None:
+        """Stop now and hold position; refuse joint commands until ``enable``. Any thread, non-blocking."""
+        ...
+
+    @property
+    def halted(self) -> bool: ...
+
+    def joint_state(self) -> JointState:
+        """The latest measured joint state. Non-blocking."""
+        ...
+
+    def command_joints(self, q_target: FloatArray) -> None:
+        """Position target for the next control tick. Non-blocking.
+
+        Raises DriverHalted while halted. The driver moves toward the target no faster than its
+        joint velocity limits; the planner keeps targets within one tick of motion.
+        """
+        ...
+
+    async def set_gripper(self, width: float) -> None:
+        """Open the gripper to ``width`` metres (0 closes it)."""
+        ...
+
+    def health(self) -> HealthReport: ...
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics in pixels for an image of ``width`` x ``height``."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One camera frame.
+
+    ``rgb`` is uint8 HxWx3 in RGB order; ``depth`` is float32 HxW in metres along the optical axis
+    (None for a colour-only camera). ``camera_pose`` is the 4x4 pose of the optical frame in the
+    base frame at capture (OpenCV convention: x right, y down, z forward). ``stamp`` is clock time.
+    """
+
+    rgb: NDArray[np.uint8]
+    depth: NDArray[np.float32] | None
+    stamp: float
+    intrinsics: Intrinsics
+    camera_pose: FloatArray
+    sequence: int = 0
+
+
+@runtime_checkable
+class Camera(Protocol):
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def intrinsics(self) -> Intrinsics: ...
+
+    def latest(self) -> Frame | None:
+        """The newest frame, or None before the first one. Non-blocking."""
+        ...
+
+    def set_rate(self, hz: float) -> None:
+        """Frames per second of clock time; 0 stops the camera (rendering is the sim's cost)."""
+        ...
+
+    def health(self) -> HealthReport: ...
+
+
+@runtime_checkable
+class Clock(Protocol):
+    """The daemon's time. The sim's clock is sim time; a hardware driver's is monotonic wall time."""
+
+    def now(self) -> float:
+        """Seconds since the clock started."""
+        ...
+
+    async def advance(self, dt: float) -> None:
+        """Let ``dt`` seconds of clock time pass: the one call that moves time forward.
+
+        Called only by the daemon's control ticker, once per tick. The sim steps its physics by
+        ``dt`` (and renders the cameras that are due), pacing itself to wall time when it runs in
+        real time; a hardware clock sleeps until the next tick deadline.
+        """
+        ...
+
+
+@dataclass(frozen=True)
+class BiteTruth:
+    grams_on_spoon: float
+    grams_eaten_total: float
+    mouth_position: FloatArray
+
+
+@runtime_checkable
+class GroundTruth(Protocol):
+    """What only a simulator knows. Used by evaluation and the meal log, never by the controller."""
+
+    def mouth_position(self) -> FloatArray: ...
+
+    def grams_on_spoon(self) -> float: ...
+
+    def grams_eaten(self) -> float: ...
+
+
+@dataclass
+class Driver:
+    """A connected robot: what a driver factory returns."""
+
+    name: str
+    arm: Arm
+    cameras: Mapping[str, Camera]
+    clock: Clock
+    truth: GroundTruth | None = None
+    extras: dict[str, object] = field(default_factory=dict)
+
+    async def close(self) -> None:
+        closer = self.extras.get("close")
+        if callable(closer):
+            result = closer()
+            if hasattr(result, "__await__"):
+                await result
+
+
+class DriverError(FeeddError):
+    """A driver could not do what was asked."""
+
+
+class DriverHalted(DriverError):
+    """A joint command arrived while the arm is halted."""
+
+
+@dataclass(frozen=True)
+class DriverOptions:
+    """What the composition root hands a driver factory.
+
+    ``settings`` is the driver's own table from the config file (``[driver.settings]``); the driver
+    validates it strictly and raises a ConfigError naming the bad key.
+    """
+
+    realtime: bool = False
+    seed: int = 0
+    settings: Mapping[str, object] = field(default_factory=dict)
+
+
+class DriverFactory(Protocol):
+    async def __call__(self, options: DriverOptions) -> Driver: ...

@@ -1,0 +1,282 @@
+"""Configuration of the input adapters: the ``[inputs]`` table of the daemon config.
+
+Every duration is in seconds of the daemon's clock, every length in metres. Defaults are chosen for a
+person using the robot alone: a false "go" moves an arm towards their face, so each guard errs towards
+refusing and asking again rather than guessing.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import math
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, SecretStr, field_validator, model_validator
+
+from feedd.commands import CommandKind
+
+_STRICT = ConfigDict(extra="forbid", strict=True)
+
+
+class GoGuardConfig(BaseModel):
+    """feedd's own guard against false positive go signals from a decoder (EEG, LSL)."""
+
+    model_config = _STRICT
+
+    refractory_s: float = Field(
+        default=3.0,
+        ge=0.0,
+        le=60.0,
+        description=(
+            "s. A go arriving this soon after an accepted go is refused. 3 s is the time the EEG decoder "
+            "of the drinking paper integrates before it sends a bit, so a second bit sooner than that is "
+            "a stuck or repeating decoder (or a duplicated datagram), not a second intention."
+        ),
+    )
+    confirm_count: int = Field(
+        default=1,
+        ge=1,
+        le=20,
+        description=(
+            "packets. A go counts only when this many go packets arrive within confirm_window_s. "
+            "1 (off) because the paper's decoder already demands 3 s of consistent decoding; raise it "
+            "for a decoder that streams a go per classifier window."
+        ),
+    )
+    confirm_window_s: float = Field(
+        default=1.0,
+        gt=0.0,
+        le=30.0,
+        description="s. The window in which confirm_count go packets must arrive; 1 s suits a decoder "
+        "that sends a few packets a second while it detects the imagined movement.",
+    )
+
+
+class UdpGoBitConfig(BaseModel):
+    """The EEG go-bit over UDP (drinking paper, section VI)."""
+
+    model_config = _STRICT
+
+    enabled: bool = Field(default=True, description="Listen for go-bits; on loopback only by default.")
+    bind_address: str = Field(
+        default="127.0.0.1",
+        description="IP address to bind. Loopback by default: a decoder on another machine is an explicit "
+        "choice of the caregiver (bind 0.0.0.0 and add its address to allowed_sources).",
+    )
+    port: int = Field(
+        default=9750,
+        ge=0,
+        le=65535,
+        description="UDP port. 9750 is unassigned; 0 picks a free port (tests).",
+    )
+    allowed_sources: list[str] = Field(
+        default_factory=lambda: ["127.0.0.1", "::1"],
+        description="Source addresses or networks (CIDR) whose packets are read; every other packet is "
+        "refused as source_not_allowed. Loopback by default, matching bind_address.",
+    )
+    max_packet_bytes: int = Field(
+        default=256,
+        ge=1,
+        le=65507,
+        description="bytes. Larger datagrams are refused unread; the largest valid packet (signed JSON) is "
+        "about 120 bytes.",
+    )
+    shared_key: SecretStr | None = Field(
+        default=None,
+        description="When set, only signed JSON packets are accepted: mac = hex HMAC-SHA256(key, "
+        "'<cmd>|<seq>'), seq strictly increasing (replays refused). Needed whenever the decoder talks "
+        "over a network others can send to (the paper used a campus wireless network).",
+    )
+    commands: list[str] = Field(
+        default_factory=lambda: ["go", "cancel", "pause", "resume", "skip"],
+        description="Command kinds a packet may carry. Not estop/reset: those belong to a caregiver.",
+    )
+    guard: GoGuardConfig = Field(default_factory=GoGuardConfig)
+    queue_size: int = Field(
+        default=8,
+        ge=1,
+        le=1024,
+        description="commands. Commands waiting for the router; more are refused as busy so that a flood "
+        "of valid packets cannot build a backlog of stale commands.",
+    )
+    event_interval_s: float = Field(
+        default=1.0,
+        ge=0.0,
+        description="s. At most one refused-packet event and log line per reason in this interval (the "
+        "counts still count every packet), so a flood cannot flood the bus or the log.",
+    )
+
+    @field_validator("allowed_sources")
+    @classmethod
+    def _networks_parse(cls, value: list[str]) -> list[str]:
+        for entry in value:
+            ipaddress.ip_network(entry, strict=False)
+        return value
+
+    @field_validator("bind_address")
+    @classmethod
+    def _address_parses(cls, value: str) -> str:
+        ipaddress.ip_address(value)
+        return value
+
+    @field_validator("commands")
+    @classmethod
+    def _commands_known(cls, value: list[str]) -> list[str]:
+        for kind in value:
+            CommandKind(kind)
+        return value
+
+    @field_validator("shared_key")
+    @classmethod
+    def _key_long_enough(cls, value: SecretStr | None) -> SecretStr | None:
+        if value is not None and len(value.get_secret_value()) < 16:
+            raise ValueError("shared_key must be at least 16 characters")
+        return value
+
+
+class SpeechConfig(BaseModel):
+    """Spoken commands: a transcript parser and offline recognition with pocketsphinx."""
+
+    model_config = _STRICT
+
+    enabled: bool = Field(default=True, description="Take transcripts (from the API or the recogniser).")
+    audio_source: Literal["none", "microphone", "stdin"] = Field(
+        default="none",
+        description="Where live audio comes from: none (transcripts and WAV files only), microphone "
+        "(needs sounddevice and PortAudio), stdin (raw 16 kHz mono 16-bit little-endian PCM).",
+    )
+    person_facing: list[float] = Field(
+        default_factory=lambda: [-1.0, 0.0, 0.0],
+        min_length=3,
+        max_length=3,
+        description="unit vector, robot base frame. The direction the person looks in; their right is "
+        "person_facing × z. Left and right in a request are the person's own. Default: the person sits "
+        "across the table from the robot base looking back at it (-x), so their right is +y.",
+    )
+    min_lateral_separation_m: float = Field(
+        default=0.03,
+        ge=0.0,
+        description="m. Two matching objects closer than this along the person's left-right axis cannot "
+        "be told apart by 'left'/'right'; the request is refused as ambiguous (about half a cup's width).",
+    )
+    max_unexplained_speech: float = Field(
+        default=0.2,
+        ge=0.0,
+        le=1.0,
+        description="fraction. A recognition is refused when more than this share of the speech frames "
+        "fell outside the recognised words. A grammar forces every sound into some command; speech that "
+        "the grammar cannot explain (e.g. 'hello there' decoded as 'go') leaves loud frames in silence. "
+        "Measured on espeak-ng: in-grammar ≤ 0.06, out-of-grammar phrases 0.24-0.86.",
+    )
+    max_utterance_s: float = Field(
+        default=8.0,
+        gt=0.0,
+        le=60.0,
+        description="s. Longer audio is refused without decoding: a command is a few seconds, and it "
+        "bounds the time one utterance can hold the recogniser.",
+    )
+
+    @field_validator("person_facing")
+    @classmethod
+    def _horizontal_direction(cls, value: list[float]) -> list[float]:
+        horizontal = math.hypot(value[0], value[1])
+        if horizontal < 1e-6:
+            raise ValueError("person_facing must have a horizontal component (it defines left and right)")
+        return [value[0] / horizontal, value[1] / horizontal, 0.0]
+
+
+class SwitchConfig(BaseModel):
+    """Assistive switches: single (short = go, long = cancel), two (choose / deliver) or auto-scan."""
+
+    model_config = _STRICT
+
+    enabled: bool = Field(default=True, description="Take switch presses (dashboard, API, evdev).")
+    mode: Literal["single", "two", "scan"] = Field(
+        default="single",
+        description="single: one switch, short press = go, long press = cancel. two: 'choose' cycles the "
+        "choices, 'deliver' = go (as on Obi). scan: the choices are highlighted in turn, a press picks "
+        "the highlighted one. In every mode a press while the robot moves = pause.",
+    )
+    debounce_s: float = Field(
+        default=0.05,
+        ge=0.0,
+        le=1.0,
+        description="s. Presses shorter than this are contact bounce or tremor and are ignored; mechanical "
+        "switches bounce for 5-20 ms.",
+    )
+    short_press_max_s: float = Field(
+        default=1.0,
+        gt=0.0,
+        description="s. A press released within this time is a short press (go / choose / pick).",
+    )
+    long_press_s: float = Field(
+        default=2.0,
+        gt=0.0,
+        description="s. A press held at least this long is a long press (cancel). Presses between "
+        "short_press_max_s and this are ignored as ambiguous rather than guessed.",
+    )
+    scan_interval_s: float = Field(
+        default=1.5,
+        gt=0.1,
+        le=30.0,
+        description="s. How long each choice stays highlighted in scan mode; 1-3 s is the usual range "
+        "for single-switch scanning.",
+    )
+    evdev_device: str | None = Field(
+        default=None,
+        description="Path of a Linux input device (e.g. /dev/input/by-id/...-event-kbd); a USB switch "
+        "interface usually appears as a keyboard. Needs the optional evdev package.",
+    )
+    evdev_keys: dict[str, Literal["main", "choose", "deliver"]] = Field(
+        default_factory=lambda: {"KEY_SPACE": "main", "KEY_ENTER": "deliver", "KEY_1": "choose"},
+        description="Key name → switch role. Common switch interfaces send space/enter or 1/2.",
+    )
+
+    @model_validator(mode="after")
+    def _durations_ordered(self) -> SwitchConfig:
+        if not self.debounce_s < self.short_press_max_s <= self.long_press_s:
+            raise ValueError("need debounce_s < short_press_max_s <= long_press_s")
+        return self
+
+
+class LslConfig(BaseModel):
+    """Lab Streaming Layer marker inlet."""
+
+    model_config = _STRICT
+
+    enabled: bool = Field(
+        default=False,
+        description="Off by default: LSL discovers streams by multicast on the local network.",
+    )
+    stream_name: str = Field(default="feedd_markers", min_length=1, description="Name of the marker stream.")
+    markers: dict[str, str] = Field(
+        default_factory=lambda: {"go": "go", "cancel": "cancel", "pause": "pause"},
+        description="Marker string → command kind. Any other marker is refused as unknown_marker.",
+    )
+    guard: GoGuardConfig = Field(default_factory=GoGuardConfig)
+    resolve_timeout_s: float = Field(
+        default=1.0,
+        gt=0.0,
+        le=30.0,
+        description="s (wall time). Each look-up of the stream waits this long before trying again, which "
+        "also bounds how long stop() waits.",
+    )
+    queue_size: int = Field(default=8, ge=1, le=1024, description="commands waiting for the router.")
+
+    @field_validator("markers")
+    @classmethod
+    def _kinds_known(cls, value: dict[str, str]) -> dict[str, str]:
+        for kind in value.values():
+            CommandKind(kind)
+        return value
+
+
+class InputsConfig(BaseModel):
+    """The ``[inputs]`` table."""
+
+    model_config = _STRICT
+
+    udp: UdpGoBitConfig = Field(default_factory=UdpGoBitConfig)
+    speech: SpeechConfig = Field(default_factory=SpeechConfig)
+    switch: SwitchConfig = Field(default_factory=SwitchConfig)
+    lsl: LslConfig = Field(default_factory=LslConfig)

@@ -1,0 +1,163 @@
+"""Every state x every command: taken, or refused with a reason; and the flow on a kinematic fake.
+
+The fake (tests/fakes.py) only makes states reachable in milliseconds; cancel and e-stop during real
+simulated bites are tested against the PyBullet sim in test_meal_sim.py.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import AsyncIterator
+
+import pytest
+
+from feedd.commands import Command, CommandKind, CommandSource
+from feedd.events import EventBus, EventKind
+from feedd.meal.controller import MealController, MealRun
+from feedd.meal.machine import BUSY, MOVING, NOT_YET, State
+from tests.fakes import dip_demo, fake_driver, make_config
+
+PAUSABLE = BUSY | {State.AWAITING_GO, State.WAITING_BITE}
+
+
+async def _controller(**meal: object) -> tuple[MealController, EventBus]:
+    config = make_config(**meal)
+    driver, _world = fake_driver(config)
+    bus = EventBus(driver.clock.now)
+    controller = MealController(driver, config, bus, lockstep=True, scoop_demo=dip_demo())
+    await controller.start()
+    return controller, bus
+
+
+def _force(controller: MealController, state: State) -> None:
+    """Put the machine in ``state`` with the context that state has in a real meal."""
+    if state not in (State.IDLE,):
+        controller.meal = MealRun(meal_id="meal-test", food="rice", started=0.0, bite_index=1, attempt=1)
+        controller.meal.spoon_checked = True
+    controller.pending = State.TO_STANDOFF if state is State.AWAITING_GO else None
+    controller.paused_from = State.APPROACHING if state is State.PAUSED else None
+    controller._machine.set_state(state.value, model=controller._fsm)
+
+
+@pytest.mark.parametrize("state", list(State))
+@pytest.mark.parametrize("kind", list(CommandKind))
+async def test_every_command_in_every_state_is_taken_or_refused_with_a_reason(
+    state: State, kind: CommandKind
+) -> None:
+    controller, _bus = await _controller()
+    try:
+        _force(controller, state)
+        args = {"food": "rice"} if kind is CommandKind.FEED else {}
+        result = await controller.submit(Command(kind, CommandSource.HTTP, args))
+        if result.accepted:
+            assert result.code == "ok"
+        else:
+            assert result.reason, f"{kind} in {state} refused without a reason"
+            assert result.code != "ok"
+            assert result.state_after == state.value, "a refused command changed the state"
+        # the rules a person relies on
+        if kind is CommandKind.ESTOP:
+            assert result.accepted and result.state_after == State.ESTOPPED.value
+            assert controller.driver.arm.halted
+        if kind is CommandKind.RESET:
+            assert result.accepted == (state in (State.ESTOPPED, State.FAULT))
+        if state is State.ESTOPPED and kind not in (CommandKind.ESTOP, CommandKind.RESET):
+            assert not result.accepted
+            assert "reset" in result.reason
+        if kind is CommandKind.GO and state in MOVING:
+            assert not result.accepted
+        if kind is CommandKind.PAUSE:
+            assert result.accepted == (state in PAUSABLE)
+        if kind is CommandKind.CANCEL and state in (BUSY | {State.AWAITING_GO, State.WAITING_BITE}) - {
+            State.RETREATING
+        }:
+            assert result.accepted and result.state_after == State.RETREATING.value
+        if kind in NOT_YET and state not in (State.ESTOPPED, State.FAULT):
+            assert not result.accepted and result.code == "not_available"
+    finally:
+        await controller.stop()
+
+
+async def _wait_state(controller: MealController, state: State, ticks: int = 20_000) -> None:
+    for _ in range(ticks):
+        if controller.state is state:
+            return
+        if controller.state is State.FAULT:
+            raise AssertionError(f"fault: {controller.fault_message}")
+        await controller.timers.next_tick()
+    raise AssertionError(f"never reached {state}; stuck in {controller.state}")
+
+
+@pytest.fixture
+async def bite_mode() -> AsyncIterator[tuple[MealController, EventBus]]:
+    controller, bus = await _controller(autonomy="bite")
+    yield controller, bus
+    await controller.stop()
+
+
+async def test_a_bite_on_the_fake_goes_through_every_feed_state(bite_mode: tuple[MealController, EventBus]) -> None:
+    controller, bus = bite_mode
+    seen: list[str] = []
+    bus.listen(lambda e: seen.append(e.data["state"]) if e.kind is EventKind.STATE else None)
+    assert (await controller.submit(Command(CommandKind.START_MEAL, CommandSource.CLI))).accepted
+    await _wait_state(controller, State.IDLE)
+    assert controller.meal is not None and controller.spoon_cal is not None
+    assert (await controller.submit(Command(CommandKind.GO, CommandSource.CLI))).accepted
+    await _wait_state(controller, State.WAITING_BITE)
+    await _wait_state(controller, State.IDLE)
+    for state in ("calibrating", "acquiring", "verifying", "to_standoff", "approaching", "waiting_bite", "retreating"):
+        assert state in seen
+    bites = [e for e in bus.last.values() if e.kind is EventKind.BITE]
+    assert bites and bites[0].data["result"] == "taken"
+
+
+async def test_step_mode_waits_for_go_before_each_motion() -> None:
+    controller, _bus = await _controller(autonomy="step")
+    try:
+        await controller.submit(Command(CommandKind.START_MEAL, CommandSource.CLI))
+        await _wait_state(controller, State.IDLE)
+        await controller.submit(Command(CommandKind.GO, CommandSource.CLI))
+        await _wait_state(controller, State.AWAITING_GO)
+        assert controller.pending is State.TO_STANDOFF
+        # nothing moves while it waits
+        q = controller.driver.arm.joint_state().positions
+        for _ in range(60):
+            await controller.timers.next_tick()
+        assert (controller.driver.arm.joint_state().positions == q).all()
+        assert "go" in controller.waiting_for()
+        await controller.submit(Command(CommandKind.GO, CommandSource.CLI))
+        await _wait_state(controller, State.AWAITING_GO)
+        assert controller.pending is State.APPROACHING
+    finally:
+        await controller.stop()
+
+
+async def test_auto_mode_continues_by_itself() -> None:
+    controller, bus = await _controller(autonomy="auto", auto_continue_s=0.5)
+    try:
+        bites: list[dict[str, object]] = []
+        bus.listen(lambda e: bites.append(e.data) if e.kind is EventKind.BITE else None)
+        await controller.submit(Command(CommandKind.START_MEAL, CommandSource.CLI))
+        for _ in range(60_000):
+            if len(bites) >= 2:
+                break
+            await controller.timers.next_tick()
+        assert len(bites) >= 2
+    finally:
+        await controller.stop()
+
+
+async def test_settings_are_locked_while_moving(bite_mode: tuple[MealController, EventBus]) -> None:
+    from feedd.errors import ConfigError, MotionLocked
+
+    controller, _bus = bite_mode
+    controller.update_settings({"max_rescoops": 2})
+    assert controller.settings.max_rescoops == 2
+    with pytest.raises(ConfigError):
+        controller.update_settings({"distance_to_mouth_m": 0.5})
+    await controller.submit(Command(CommandKind.START_MEAL, CommandSource.CLI))
+    await _wait_state(controller, State.CALIBRATING)
+    with pytest.raises(MotionLocked):
+        controller.update_settings({"max_rescoops": 1})
+    assert controller.settings.max_rescoops == 2
+    await asyncio.sleep(0)
