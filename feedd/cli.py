@@ -184,7 +184,8 @@ def _print_summary(summary: dict[str, Any]) -> None:
     print(f"meal of {summary['food']} (seed {summary['seed']}, autonomy {summary['autonomy']})")
     print(f"  bites taken      {summary['bites_taken']} of {summary['bites']}")
     print(
-        f"  grams per bite   {summary['grams_per_bite_true']} g true, {summary['grams_per_bite_estimated']} g estimated"
+        f"  grams per bite   {summary['grams_per_bite_true']} g true, "
+        f"{summary['grams_per_bite_estimated']} g estimated"
     )
     print(f"  re-scoops        {summary['rescoops']} ({summary['scoops']} scoops)")
     print(
@@ -199,7 +200,8 @@ def _print_summary(summary: dict[str, Any]) -> None:
     for b in summary["per_bite"]:
         err = b["mouth_error_m"]
         print(
-            f"    bite {b['bite']:2d}  {b['result']:9s} true {b['true_grams']} g  est {b['estimated_grams']} g  "
+            f"    bite {b['bite']:2d}  {b['result']:9s} true {b['true_grams']} g  "
+            f"est {b['estimated_grams']} g  "
             f"re-scoops {b['rescoops']}  spoon-mouth {cm(err)}"
         )
 

@@ -86,7 +86,8 @@ class MealSettings(Strict):
         0.5,
         ge=0.05,
         le=0.99,
-        description="Histogram correlation below which the scoop counts as enough food (the feeding paper: 0.5).",
+        description="Histogram correlation below which the scoop counts as enough food "
+        "(the feeding paper: 0.5).",
     )
     distance_to_mouth_m: float = Field(
         0.02, ge=0.01, le=0.10, description="Where the spoon stops in front of the mouth, m (ADA 1-10 cm)."

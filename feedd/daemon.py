@@ -9,17 +9,27 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import Any, Protocol
 
 from feedd.commands import Command, CommandResult
 from feedd.config import Config
 from feedd.drivers.protocol import Driver, DriverOptions
 from feedd.drivers.registry import load_driver_factory
 from feedd.events import EventBus
+from feedd.inputs import LslMarkerInput, SpeechInput, SwitchInput, UdpGoBitInput
 from feedd.meal.controller import MealController
 from feedd.meal.evaluation import TruthProbe
 from feedd.store import MealLog
 
 log = logging.getLogger(__name__)
+
+
+class Input(Protocol):
+    async def start(self) -> None: ...
+
+    async def stop(self) -> None: ...
+
+    def health(self) -> dict[str, Any]: ...
 
 
 class Daemon:
@@ -30,6 +40,8 @@ class Daemon:
         self._bus: EventBus | None = None
         self._store: MealLog | None = None
         self._controller: MealController | None = None
+        self.inputs: dict[str, Input] = {}
+        self.input_errors: dict[str, str] = {}
 
     @property
     def driver(self) -> Driver:
@@ -71,9 +83,57 @@ class Daemon:
             self._driver, cfg, self._bus, lockstep=not cfg.driver.realtime, probe=probe
         )
         await self._controller.start()
+        await self._start_inputs()
         log.info("feedd started: driver %s, data in %s", cfg.driver.name, self.data_dir)
 
+    @property
+    def speech(self) -> SpeechInput | None:
+        found = self.inputs.get("speech")
+        return found if isinstance(found, SpeechInput) else None
+
+    @property
+    def switch(self) -> SwitchInput | None:
+        found = self.inputs.get("switch")
+        return found if isinstance(found, SwitchInput) else None
+
+    async def _start_inputs(self) -> None:
+        cfg, bus, now = self.config.inputs, self.bus, self.driver.clock.now
+        controller = self.controller
+        candidates: dict[str, Input] = {}
+        if cfg.udp.enabled:
+            candidates["udp"] = UdpGoBitInput(cfg.udp, self, bus, now)
+        if cfg.speech.enabled:
+            candidates["speech"] = SpeechInput(cfg.speech, self, bus, now)
+        if cfg.switch.enabled:
+            moving = lambda: controller.moving  # noqa: E731 - the switch asks at each press
+            candidates["switch"] = SwitchInput(cfg.switch, self, bus, now, is_moving=moving)
+        if cfg.lsl.enabled:
+            candidates["lsl"] = LslMarkerInput(cfg.lsl, self, bus, now)
+        for name, adapter in candidates.items():
+            try:
+                await adapter.start()
+            except Exception as err:  # one broken input must not take the others (or the e-stop) down
+                log.error("input %s did not start: %s", name, err)
+                self.input_errors[name] = str(err)
+                continue
+            self.inputs[name] = adapter
+
+    def status(self) -> dict[str, Any]:
+        """The controller's status with the health of each input."""
+        status = self.controller.status()
+        inputs: dict[str, Any] = {name: adapter.health() for name, adapter in self.inputs.items()}
+        for name, error in self.input_errors.items():
+            inputs[name] = {"listening": False, "error": error}
+        status["health"]["inputs"] = inputs
+        return status
+
     async def stop(self) -> None:
+        for name, adapter in self.inputs.items():
+            try:
+                await adapter.stop()
+            except Exception:
+                log.exception("input %s did not stop cleanly", name)
+        self.inputs.clear()
         if self._controller is not None:
             await self._controller.stop()
         if self._driver is not None:

@@ -95,7 +95,9 @@ async def bite_mode() -> AsyncIterator[tuple[MealController, EventBus]]:
     await controller.stop()
 
 
-async def test_a_bite_on_the_fake_goes_through_every_feed_state(bite_mode: tuple[MealController, EventBus]) -> None:
+async def test_a_bite_on_the_fake_goes_through_every_feed_state(
+    bite_mode: tuple[MealController, EventBus],
+) -> None:
     controller, bus = bite_mode
     seen: list[str] = []
     bus.listen(lambda e: seen.append(e.data["state"]) if e.kind is EventKind.STATE else None)
@@ -105,7 +107,15 @@ async def test_a_bite_on_the_fake_goes_through_every_feed_state(bite_mode: tuple
     assert (await controller.submit(Command(CommandKind.GO, CommandSource.CLI))).accepted
     await _wait_state(controller, State.WAITING_BITE)
     await _wait_state(controller, State.IDLE)
-    for state in ("calibrating", "acquiring", "verifying", "to_standoff", "approaching", "waiting_bite", "retreating"):
+    for state in (
+        "calibrating",
+        "acquiring",
+        "verifying",
+        "to_standoff",
+        "approaching",
+        "waiting_bite",
+        "retreating",
+    ):
         assert state in seen
     bites = [e for e in bus.last.values() if e.kind is EventKind.BITE]
     assert bites and bites[0].data["result"] == "taken"

@@ -16,6 +16,11 @@ from pydantic import BaseModel, ConfigDict, Field, SecretStr, field_validator, m
 from feedd.commands import CommandKind
 
 _STRICT = ConfigDict(extra="forbid", strict=True)
+SwitchRole = Literal["main", "choose", "deliver"]
+
+
+def _default_switch_keys() -> dict[str, SwitchRole]:
+    return {"KEY_SPACE": "main", "KEY_ENTER": "deliver", "KEY_1": "choose"}
 
 
 class GoGuardConfig(BaseModel):
@@ -91,7 +96,9 @@ class UdpGoBitConfig(BaseModel):
         default_factory=lambda: ["go", "cancel", "pause", "resume", "skip"],
         description="Command kinds a packet may carry. Not estop/reset: those belong to a caregiver.",
     )
-    guard: GoGuardConfig = Field(default_factory=GoGuardConfig)
+    guard: GoGuardConfig = Field(
+        default_factory=GoGuardConfig, description="Refractory time and k-of-n confirmation of go."
+    )
     queue_size: int = Field(
         default=8,
         ge=1,
@@ -145,6 +152,13 @@ class SpeechConfig(BaseModel):
         description="Where live audio comes from: none (transcripts and WAV files only), microphone "
         "(needs sounddevice and PortAudio), stdin (raw 16 kHz mono 16-bit little-endian PCM).",
     )
+    wake_word: str = Field(
+        default="robot",
+        description="Recognised speech counts only when it starts with this word ('robot go'); empty for "
+        "none. Transcripts from the API are free text and need none. A grammar fits talk that is not "
+        "meant for the robot into commands; a word people seldom say in passing makes that less likely. "
+        "bench/bench_speech.py prints the figures with and without it.",
+    )
     person_facing: list[float] = Field(
         default_factory=lambda: [-1.0, 0.0, 0.0],
         min_length=3,
@@ -166,7 +180,8 @@ class SpeechConfig(BaseModel):
         description="fraction. A recognition is refused when more than this share of the speech frames "
         "fell outside the recognised words. A grammar forces every sound into some command; speech that "
         "the grammar cannot explain (e.g. 'hello there' decoded as 'go') leaves loud frames in silence. "
-        "Measured on espeak-ng: in-grammar ≤ 0.06, out-of-grammar phrases 0.24-0.86.",
+        "With espeak-ng voices, commands heard right left at most 0.19 unexplained; 'do not go' heard "
+        "as 'go' left 0.48. Lower refuses more real commands, higher lets more talk through.",
     )
     max_utterance_s: float = Field(
         default=8.0,
@@ -227,8 +242,8 @@ class SwitchConfig(BaseModel):
         description="Path of a Linux input device (e.g. /dev/input/by-id/...-event-kbd); a USB switch "
         "interface usually appears as a keyboard. Needs the optional evdev package.",
     )
-    evdev_keys: dict[str, Literal["main", "choose", "deliver"]] = Field(
-        default_factory=lambda: {"KEY_SPACE": "main", "KEY_ENTER": "deliver", "KEY_1": "choose"},
+    evdev_keys: dict[str, SwitchRole] = Field(
+        default_factory=_default_switch_keys,
         description="Key name → switch role. Common switch interfaces send space/enter or 1/2.",
     )
 
@@ -253,7 +268,9 @@ class LslConfig(BaseModel):
         default_factory=lambda: {"go": "go", "cancel": "cancel", "pause": "pause"},
         description="Marker string → command kind. Any other marker is refused as unknown_marker.",
     )
-    guard: GoGuardConfig = Field(default_factory=GoGuardConfig)
+    guard: GoGuardConfig = Field(
+        default_factory=GoGuardConfig, description="Refractory time and k-of-n confirmation of go."
+    )
     resolve_timeout_s: float = Field(
         default=1.0,
         gt=0.0,
@@ -276,7 +293,7 @@ class InputsConfig(BaseModel):
 
     model_config = _STRICT
 
-    udp: UdpGoBitConfig = Field(default_factory=UdpGoBitConfig)
-    speech: SpeechConfig = Field(default_factory=SpeechConfig)
-    switch: SwitchConfig = Field(default_factory=SwitchConfig)
-    lsl: LslConfig = Field(default_factory=LslConfig)
+    udp: UdpGoBitConfig = Field(default_factory=UdpGoBitConfig, description="EEG go-bit over UDP.")
+    speech: SpeechConfig = Field(default_factory=SpeechConfig, description="Spoken commands.")
+    switch: SwitchConfig = Field(default_factory=SwitchConfig, description="Assistive switches.")
+    lsl: LslConfig = Field(default_factory=LslConfig, description="Lab Streaming Layer markers.")

@@ -511,7 +511,7 @@ class MealController:
             self._auto_task = asyncio.get_running_loop().create_task(self._auto_continue())
 
     def _ending_after_retreat(self) -> bool:
-        return self.meal is None or self.meal.bite_result == "cancelled"
+        return self.meal is None or self.meal.bite_result in ("cancelled", "no_food")
 
     async def _guarded(self, step: Callable[[], Coroutine[Any, Any, None]]) -> None:
         """A step that fails puts the machine in fault with the reason, and the arm holds."""
@@ -684,10 +684,25 @@ class MealController:
             path_length_m=round(meal.bite_path_m, 4),
             **truth,
         )
-        if check.enough_food or meal.attempt > self.settings.max_rescoops:
+        if check.enough_food:
             await self._next("scoop_ok", State.TO_STANDOFF)
-        else:
+        elif meal.attempt <= self.settings.max_rescoops:
             await self._next("scoop_short", State.ACQUIRING)
+        elif not check.empty:
+            await self._next("scoop_ok", State.TO_STANDOFF)  # out of re-scoops: a small bite beats none
+        else:
+            # Nothing on the spoon after every re-scoop: the bowl may be empty. Say so; do not deliver.
+            self.bus.publish(
+                EventKind.FAULT,
+                code="no_food_scooped",
+                message=f"no food on the spoon after {meal.attempt} scoops: is the bowl empty?",
+                state=self.state.value,
+                meal_id=meal.meal_id,
+            )
+            meal.bite_result = "no_food"
+            self._publish_bite(meal, "no_food", 0.0, None, self.probe.scoop_fields() if self.probe else {})
+            self._new_bite = True
+            await self._fire("no_food")
 
     def _mouth_goal(self, distance: float) -> GoalProvider:
         """Track the latest mouth estimate; None (hold) when it is stale. Before any face has been seen in

@@ -107,6 +107,7 @@ FEED_TRANSITIONS: list[Transition] = [
     _t("scooped", State.ACQUIRING, State.VERIFYING),
     _t("scoop_ok", State.VERIFYING, State.TO_STANDOFF),
     _t("scoop_short", State.VERIFYING, State.ACQUIRING),
+    _t("no_food", State.VERIFYING, State.RETREATING),
     _t("at_standoff", State.TO_STANDOFF, State.APPROACHING),
     _t("at_mouth", State.APPROACHING, State.WAITING_BITE),
     _t("bite_done", State.WAITING_BITE, State.RETREATING),

@@ -1,0 +1,253 @@
+"""Speech: espeak-ng speaks the commands, pocketsphinx with the generated grammar hears them, the
+parser turns them into commands. Needs espeak-ng (Debian) and pocketsphinx (PyPI); skips without."""
+
+from __future__ import annotations
+
+import asyncio
+import subprocess
+import sys
+import wave
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+import pytest
+
+from feedd.commands import Command, CommandKind, CommandResult, CommandSource
+from feedd.events import EventBus
+from feedd.inputs.audio import RATE_HZ, load_pcm16, read_wav, resample
+from feedd.inputs.grammar import build_grammar
+from feedd.inputs.recognizer import pocketsphinx_missing
+from feedd.inputs.scene import SceneObject, scene_from
+from feedd.inputs.settings import SpeechConfig
+from feedd.inputs.speech import SpeechInput
+from feedd.inputs.speech_samples import (
+    COMMAND_SAMPLES,
+    REFUSED_SAMPLES,
+    SAMPLE_SCENE,
+    espeak_missing,
+    synthesize,
+)
+
+needs_pocketsphinx = pytest.mark.skipif(
+    pocketsphinx_missing() is not None, reason=pocketsphinx_missing() or ""
+)
+needs_espeak = pytest.mark.skipif(espeak_missing() is not None, reason=espeak_missing() or "")
+
+ROOT = Path(__file__).resolve().parents[1]
+VOICES = ("en-us", "en-us+f3")  # a male and a female variant of the US voice the model was trained for
+
+
+class Clock:
+    t = 10.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+class RecordingRouter:
+    def __init__(self) -> None:
+        self.commands: list[Command] = []
+
+    async def submit(self, command: Command) -> CommandResult:
+        self.commands.append(command)
+        return CommandResult(command, True, "idle", "busy")
+
+
+def speech_input(router: RecordingRouter, **config: Any) -> SpeechInput:
+    clock = Clock()
+    return SpeechInput(SpeechConfig(**config), router, EventBus(clock), clock, lambda: SAMPLE_SCENE)
+
+
+def test_resampling_keeps_speech_band_tones_and_removes_aliases() -> None:
+    rate = 22050
+    t = np.arange(rate) / rate
+    low, high = np.sin(2 * np.pi * 440 * t), np.sin(2 * np.pi * 9000 * t)  # 9 kHz is above 16 kHz's Nyquist
+    assert np.std(resample(low, rate, RATE_HZ)) == pytest.approx(np.std(low), rel=0.05)
+    assert np.std(resample(high, rate, RATE_HZ)) < 0.1 * np.std(high)
+    assert resample(low, rate, RATE_HZ).size == RATE_HZ
+
+
+def test_wav_files_of_any_rate_and_channels_load_as_16k_mono(tmp_path: Path) -> None:
+    path = tmp_path / "stereo.wav"
+    tone = (np.sin(2 * np.pi * 300 * np.arange(44100) / 44100) * 10000).astype("<i2")
+    with wave.open(str(path), "wb") as wav:
+        wav.setnchannels(2)
+        wav.setsampwidth(2)
+        wav.setframerate(44100)
+        wav.writeframes(np.repeat(tone, 2).tobytes())
+    samples, rate = read_wav(path)
+    assert rate == 44100 and samples.size == 44100
+    pcm = load_pcm16(path)
+    assert pcm.dtype == np.int16 and pcm.size == RATE_HZ
+    assert np.abs(pcm).max() == pytest.approx(10000, rel=0.05)
+
+
+@needs_pocketsphinx
+def test_the_grammar_follows_the_scene_and_leaves_out_words_the_dictionary_lacks() -> None:
+    from pocketsphinx import Decoder
+
+    decoder = Decoder(lm=None, loglevel="FATAL")
+
+    def known(word: str) -> bool:
+        return decoder.lookup_word(word) is not None
+
+    scene = [*scene_from(SAMPLE_SCENE), SceneObject("zorbleflax", "blue", (0.4, 0.0, 0.0))]
+    grammar = build_grammar(scene, known, wake_word="robot")
+    assert "zorbleflax" in grammar.left_out
+    assert "zorbleflax" not in grammar.jsgf and "medicine jar" in grammar.jsgf and "bread" in grammar.jsgf
+    assert "public <command> = robot " in grammar.jsgf
+    decoder.add_jsgf_string("feedd", grammar.jsgf)  # raises if pocketsphinx cannot parse it
+    without_objects = build_grammar([], known)
+    assert "<give>" not in without_objects.jsgf and "medicine" not in without_objects.jsgf
+    decoder.add_jsgf_string("empty_scene", without_objects.jsgf)
+    with pytest.raises(ValueError, match="dictionary"):
+        build_grammar(scene, known, wake_word="zorbleflax")
+
+
+def verdict(
+    expected_kind: CommandKind | None, target: tuple[str, str] | None, command: Command | None
+) -> str:
+    if command is None:
+        return "refused"
+    if command.kind is not expected_kind:
+        return "wrong"
+    if (
+        target is not None
+        and (command.args.get("object") or command.args.get("food"), command.args["colour"]) != target
+    ):
+        return "wrong"
+    return "right"
+
+
+@needs_espeak
+@needs_pocketsphinx
+async def test_spoken_commands_in_two_voices_become_the_right_commands() -> None:
+    router = RecordingRouter()
+    speech = speech_input(router)
+    await speech.start()
+    tally: dict[str, dict[str, int]] = {}
+    mistakes: list[str] = []
+    for voice in VOICES:
+        counts = {"right": 0, "refused": 0, "wrong": 0, "unrelated_refused": 0}
+        for sample in COMMAND_SAMPLES:
+            outcome = await speech.hear(synthesize(f"robot {sample.text}", voice), origin="test")
+            result = verdict(sample.kind, sample.target, outcome.command)
+            counts[result] += 1
+            if result != "right":
+                mistakes.append(f"{voice}: {sample.text!r} heard {outcome.transcript!r}: {result}")
+        for sample in REFUSED_SAMPLES:
+            outcome = await speech.hear(synthesize(sample.text, voice), origin="test")
+            counts["unrelated_refused"] += outcome.command is None
+        tally[voice] = counts
+    await speech.stop()
+    print(tally, *mistakes, sep="\n")
+    assert len(COMMAND_SAMPLES) >= 30
+    for voice, counts in tally.items():
+        assert counts["right"] >= 0.85 * len(COMMAND_SAMPLES), (voice, counts)
+        assert counts["unrelated_refused"] >= len(REFUSED_SAMPLES) - 1, (voice, counts)
+    assert sum(c["wrong"] for c in tally.values()) <= 3
+    kinds = {c.kind for c in router.commands}
+    assert kinds >= {s.kind for s in COMMAND_SAMPLES}  # every command of every flow was heard at least once
+    assert all(c.source is CommandSource.SPEECH for c in router.commands)
+
+
+@needs_espeak
+@needs_pocketsphinx
+async def test_a_wav_file_is_heard_and_silence_or_overlong_audio_is_refused(tmp_path: Path) -> None:
+    router = RecordingRouter()
+    speech = speech_input(router, max_utterance_s=4.0)
+    path = tmp_path / "give.wav"
+    espeak = await asyncio.create_subprocess_exec(
+        "espeak-ng", "-v", "en-us", "-w", str(path), "robot please give me the medicine jar on the left"
+    )
+    assert await espeak.wait() == 0
+    outcome = await speech.hear_wav(path)  # 22.05 kHz from espeak-ng, resampled on the way in
+    assert outcome.command is not None, outcome
+    assert outcome.command.kind is CommandKind.GIVE
+    assert (outcome.command.args["object"], outcome.command.args["colour"]) == ("medicine jar", "red")
+    assert outcome.as_dict()["understood"] is True and outcome.as_dict()["recognition_s"] > 0
+
+    silence = await speech.hear(np.zeros(RATE_HZ, dtype=np.int16))
+    assert silence.command is None and silence.refusal == "no_speech"
+    overlong = await speech.hear(np.zeros(5 * RATE_HZ, dtype=np.int16))
+    assert overlong.refusal == "too_long"
+    assert speech.health()["refused_by_reason"] == {"no_speech": 1, "too_long": 1}
+    assert [c.kind for c in router.commands] == [CommandKind.GIVE]
+
+
+# A process that speaks to its stdout as raw 16 kHz mono 16-bit PCM, as `arecord -r 16000 -f S16_LE`
+# or `sox -d -t raw -r 16000 -b 16 -c 1 -e signed -` would.
+SPEAKER = """
+import sys
+import numpy as np
+from feedd.inputs.speech_samples import synthesize
+noise = np.random.default_rng(1)
+def quiet(seconds):
+    return noise.normal(0, 30, int(16000 * seconds)).astype(np.int16).tobytes()
+for text in sys.argv[1:]:
+    sys.stdout.buffer.write(quiet(0.8) + synthesize(text).tobytes())
+sys.stdout.buffer.write(quiet(1.2))
+"""
+
+
+@pytest.fixture
+def speaker() -> Iterator[IO[bytes]]:
+    process = subprocess.Popen(
+        [sys.executable, "-c", SPEAKER, "robot go", "robot pause", "robot give me the green bottle"],
+        stdout=subprocess.PIPE,
+        cwd=ROOT,
+    )
+    assert process.stdout is not None
+    yield process.stdout
+    process.wait(timeout=30)
+    process.stdout.close()
+
+
+@needs_espeak
+@needs_pocketsphinx
+async def test_speech_from_a_pcm_stream_on_stdin_is_cut_into_utterances_and_acted_on(
+    speaker: IO[bytes],
+) -> None:
+    import asyncio
+
+    router = RecordingRouter()
+    clock = Clock()
+    speech = SpeechInput(
+        SpeechConfig(audio_source="stdin"),
+        router,
+        EventBus(clock),
+        clock,
+        lambda: SAMPLE_SCENE,
+        stdin=speaker,
+    )
+    await speech.start()
+    assert speech.health()["listening"] is True
+    try:
+        async with asyncio.timeout(60):
+            while speech.health()["listening"]:  # noqa: ASYNC110 - the listener ends at the end of the stream
+                await asyncio.sleep(0.05)
+    finally:
+        await speech.stop()
+    assert [c.kind for c in router.commands] == [CommandKind.GO, CommandKind.PAUSE, CommandKind.GIVE]
+    assert router.commands[2].args["object"] == "bottle"
+    assert all(c.args["origin"] == "stdin" for c in router.commands)
+
+
+async def test_transcripts_from_outside_need_no_wake_word_and_are_audited() -> None:
+    router = RecordingRouter()
+    speech = speech_input(router)
+    taken = await speech.submit_transcript("Please give me the medicine jar with blue cover", origin="phone")
+    refused = await speech.submit_transcript("give me the teapot")
+    assert taken.command is not None and taken.command.args["colour"] == "blue"
+    assert taken.command.args["origin"] == "phone"
+    assert taken.as_dict()["command"]["accepted"] is True
+    assert refused.command is None and refused.refusal == "object_unclear"
+    assert "teapot" in refused.reason
+    health = speech.health()
+    assert health["accepted"] == 1 and health["commands_taken"] == 1
+    assert health["refused_by_reason"] == {"object_unclear": 1}
+    disabled = speech_input(router, enabled=False)
+    assert (await disabled.submit_transcript("go")).refusal == "disabled"
+    assert len(router.commands) == 1
