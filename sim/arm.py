@@ -1,0 +1,250 @@
+"""The simulated Panda: its joint control in the physics thread, and the Arm the controller sees.
+
+``ArmSlots`` is the only thing the two sides share: the controller writes a joint target and a
+gripper width and reads the latest joint state; the physics thread does the opposite, each
+substep. ``halt`` needs no lock (two attribute writes) so it is safe from any thread.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as pb
+
+from feedd.drivers.protocol import (
+    DriverError,
+    DriverHalted,
+    FloatArray,
+    Health,
+    HealthReport,
+    JointState,
+    KinematicModel,
+)
+from sim.assets import robot_urdf
+from sim.kinematics import FINGER_MAX_OPENING, FINGER_MAX_SPEED, ArmLayout, describe_arm, link_pose
+
+# The joints run under velocity control: the setpoint's velocity plus a proportional pull toward
+# it, clipped to the joint's velocity limit. PyBullet's POSITION_CONTROL adds its correction on top
+# of the feed-forward velocity and overshot the limit by 17 %; clipping the command cannot.
+_TRACKING_GAIN = 30.0  # 1/s; x one 240 Hz substep = 0.125, well inside the stable range
+_STOPPED_SPEED = 0.01  # rad/s: below this a braking arm counts as stopped
+# Braking follows the measured joints for at most this long, then holds: under gravity the arm
+# creeps just above _STOPPED_SPEED, and a setpoint that kept following it let the spoon sag 8 mm/s.
+_MAX_BRAKE_STEPS = 12  # physics substeps, 50 ms at 240 Hz
+_FINGER_FORCE = 20.0  # N, the URDF's effort limit
+_GRIPPER_TIMEOUT = 2.0  # s of sim time before set_gripper returns on fingers that stopped short
+
+
+@dataclass
+class _GripperWaiter:
+    loop: asyncio.AbstractEventLoop
+    future: asyncio.Future[None]
+    deadline: float
+
+
+class ArmSlots:
+    """State shared between the controller's thread and the physics thread."""
+
+    def __init__(self, start: FloatArray) -> None:
+        self.lock = threading.Lock()
+        self.target = np.array(start, dtype=float)
+        self.setpoint = np.array(start, dtype=float)  # published by the physics thread
+        self.state = JointState(np.array(start, dtype=float), np.zeros(len(start)), 0.0)
+        # An arm that was never enabled refuses commands, like one that was halted.
+        self.halted = True
+        self.hold_pending = False
+        self.gripper_width = 2 * FINGER_MAX_OPENING
+        self.gripper_target = 2 * FINGER_MAX_OPENING
+        self.gripper_waiters: list[_GripperWaiter] = []
+
+    def halt(self) -> None:
+        self.halted = True
+        self.hold_pending = True
+
+    def enable(self) -> None:
+        with self.lock:
+            self.target = self.setpoint.copy()
+            self.halted = False
+
+
+class ArmBody:
+    """The Panda in the world: applies the latest target each substep. Physics thread only."""
+
+    def __init__(self, client: int, slots: ArmSlots) -> None:
+        self._client = client
+        self.slots = slots
+        self.body = pb.loadURDF(
+            str(robot_urdf()), basePosition=[0, 0, 0], useFixedBase=True, physicsClientId=client
+        )
+        self.layout: ArmLayout = describe_arm(client, self.body)
+        self._joints = list(self.layout.arm_joints) + list(self.layout.finger_joints)
+        start = slots.setpoint
+        for joint, angle in zip(self.layout.arm_joints, start, strict=True):
+            pb.resetJointState(self.body, joint, float(angle), physicsClientId=client)
+        for joint in self.layout.finger_joints:
+            pb.resetJointState(self.body, joint, FINGER_MAX_OPENING, physicsClientId=client)
+        self._setpoint = np.array(start, dtype=float)
+        self._measured = np.array(start, dtype=float)
+        self._velocity = np.zeros(len(start))
+        self._brake_steps = 0
+        self._finger_stalled_since: float | None = None
+        self._apply_fingers(slots.gripper_target)
+
+    def _apply_fingers(self, width: float) -> None:
+        opening = min(max(width / 2.0, 0.0), FINGER_MAX_OPENING)
+        for joint in self.layout.finger_joints:
+            pb.setJointMotorControl2(
+                self.body,
+                joint,
+                pb.POSITION_CONTROL,
+                targetPosition=opening,
+                force=_FINGER_FORCE,
+                maxVelocity=FINGER_MAX_SPEED,
+                physicsClientId=self._client,
+            )
+
+    def pre_step(self, dt: float) -> None:
+        slots = self.slots
+        with slots.lock:
+            if slots.hold_pending:
+                slots.hold_pending = False
+                self._setpoint = self._measured.copy()
+                slots.target = self._setpoint.copy()
+            halted = slots.halted
+            target = slots.target
+            gripper = slots.gripper_target
+        limit = self.layout.limits.max_velocity
+        if halted:
+            # Brake: zero velocity until the arm has stopped, then hold where it stopped (pulling it
+            # back to where halt() found it would be a motion of its own).
+            if np.max(np.abs(self._velocity)) > _STOPPED_SPEED and self._brake_steps < _MAX_BRAKE_STEPS:
+                self._setpoint = self._measured.copy()
+            self._brake_steps += 1
+            feed_forward = np.zeros_like(self._setpoint)
+        else:
+            self._brake_steps = 0
+            # Rate-limit the setpoint so the arm never moves faster than its joint limits.
+            step = np.clip(target - self._setpoint, -limit * dt, limit * dt)
+            self._setpoint = self._setpoint + step
+            feed_forward = step / dt
+        velocity = np.clip(feed_forward + _TRACKING_GAIN * (self._setpoint - self._measured), -limit, limit)
+        pb.setJointMotorControlArray(
+            self.body,
+            list(self.layout.arm_joints),
+            pb.VELOCITY_CONTROL,
+            targetVelocities=velocity.tolist(),
+            forces=self.layout.max_effort.tolist(),
+            physicsClientId=self._client,
+        )
+        self._apply_fingers(gripper)
+
+    def post_step(self, now: float) -> None:
+        states = pb.getJointStates(self.body, self._joints, physicsClientId=self._client)
+        n = len(self.layout.arm_joints)
+        self._measured = np.array([s[0] for s in states[:n]])
+        self._velocity = np.array([s[1] for s in states[:n]])
+        width = float(sum(s[0] for s in states[n:]))
+        finger_speed = max(abs(s[1]) for s in states[n:])
+        slots = self.slots
+        with slots.lock:
+            slots.state = JointState(self._measured.copy(), self._velocity.copy(), now)
+            slots.setpoint = self._setpoint.copy()
+            slots.gripper_width = width
+            gripper_target = slots.gripper_target
+            waiters = slots.gripper_waiters
+        if not waiters:
+            self._finger_stalled_since = None
+            return
+        arrived = abs(width - min(max(gripper_target, 0.0), 2 * FINGER_MAX_OPENING)) < 1e-3
+        if finger_speed < 1e-3:
+            if self._finger_stalled_since is None:
+                self._finger_stalled_since = now
+        else:
+            self._finger_stalled_since = None
+        stalled = self._finger_stalled_since is not None and now - self._finger_stalled_since > 0.1
+        with slots.lock:
+            done = [w for w in slots.gripper_waiters if arrived or stalled or now >= w.deadline]
+            slots.gripper_waiters = [w for w in slots.gripper_waiters if w not in done]
+        for waiter in done:
+            waiter.loop.call_soon_threadsafe(_resolve, waiter.future)
+
+    def tool_pose(self) -> FloatArray:
+        return link_pose(self._client, self.body, self.layout.tool_link)
+
+    def spoon_camera_pose(self) -> FloatArray:
+        return link_pose(self._client, self.body, self.layout.spoon_camera_link)
+
+
+def _resolve(future: asyncio.Future[None]) -> None:
+    if not future.done():
+        future.set_result(None)
+
+
+class SimArm:
+    """The Arm protocol over ArmSlots: every call returns at once (see feedd.drivers.protocol)."""
+
+    def __init__(
+        self,
+        slots: ArmSlots,
+        kinematics: KinematicModel,
+        health: Callable[[], HealthReport],
+        now: Callable[[], float],
+    ) -> None:
+        self._slots = slots
+        self._kinematics = kinematics
+        self._health = health
+        self._now = now
+
+    @property
+    def kinematics(self) -> KinematicModel:
+        return self._kinematics
+
+    async def enable(self) -> None:
+        report = self._health()
+        if report.status in (Health.FAULT, Health.DISCONNECTED):
+            raise DriverError(f"cannot enable the arm: {report.detail}")
+        self._slots.enable()
+
+    def halt(self) -> None:
+        self._slots.halt()
+
+    @property
+    def halted(self) -> bool:
+        return self._slots.halted
+
+    def joint_state(self) -> JointState:
+        return self._slots.state
+
+    def command_joints(self, q_target: FloatArray) -> None:
+        if self._slots.halted:
+            raise DriverHalted("the arm is halted; enable it before commanding joints")
+        q = np.asarray(q_target, dtype=float)
+        limits = self._kinematics.limits
+        if q.shape != limits.lower.shape or not np.all(np.isfinite(q)):
+            raise DriverError(f"expected {limits.lower.shape[0]} finite joint angles, got {q!r}")
+        # Beyond a limit the motor could not follow anyway; clip rather than fault mid-motion.
+        q = np.clip(q, limits.lower, limits.upper)
+        with self._slots.lock:
+            self._slots.target = q
+
+    async def set_gripper(self, width: float) -> None:
+        """Open the fingers to ``width`` m; returns once they arrive or stop on an object (sim time)."""
+        if not math.isfinite(width):
+            raise DriverError(f"gripper width must be finite, got {width!r}")
+        loop = asyncio.get_running_loop()
+        future: asyncio.Future[None] = loop.create_future()
+        with self._slots.lock:
+            self._slots.gripper_target = min(max(width, 0.0), 2 * FINGER_MAX_OPENING)
+            self._slots.gripper_waiters.append(_GripperWaiter(loop, future, self._now() + _GRIPPER_TIMEOUT))
+        await future
+
+    def gripper_width(self) -> float:
+        return self._slots.gripper_width
+
+    def health(self) -> HealthReport:
+        return self._health()

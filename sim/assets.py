@@ -1,0 +1,136 @@
+"""Files the simulation generates at start-up: the arm's URDF (Panda + spoon) and the face texture.
+
+Nothing binary is committed: the Panda comes from pybullet_data, the face from scikit-image's
+public-domain astronaut photograph. Files go to one temporary folder per process, removed at exit.
+"""
+
+from __future__ import annotations
+
+import atexit
+import shutil
+import tempfile
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pybullet_data
+
+from sim.spoon import (
+    HAND_TO_TOOL_POSITION,
+    HAND_TO_TOOL_ROTATION,
+    SPOON_BOXES,
+    SPOON_CAMERA_EYE,
+    SPOON_MASS,
+    SPOON_RGBA,
+    rotation_rpy,
+    spoon_camera_rotation,
+)
+
+TOOL_LINK = "spoon"
+SPOON_CAMERA_LINK = "spoon_camera"
+
+_lock = threading.Lock()
+_folder: Path | None = None
+
+
+def _asset_folder() -> Path:
+    global _folder
+    if _folder is None:
+        _folder = Path(tempfile.mkdtemp(prefix="feedd-sim-"))
+        atexit.register(shutil.rmtree, _folder, True)
+    return _folder
+
+
+def _vec(values: tuple[float, ...] | list[float]) -> str:
+    return " ".join(f"{v:.6f}" for v in values)
+
+
+def _spoon_urdf() -> str:
+    colour = _vec(SPOON_RGBA)
+    shapes = []
+    for box in SPOON_BOXES:
+        size = _vec([2 * h for h in box.half_extents])
+        origin = f'<origin xyz="{_vec(box.position)}" rpy="{_vec(box.rpy)}"/>'
+        shapes.append(
+            f'<visual>{origin}<geometry><box size="{size}"/></geometry>'
+            f'<material name="spoon_blue"><color rgba="{colour}"/></material></visual>'
+            f'<collision>{origin}<geometry><box size="{size}"/></geometry></collision>'
+        )
+    tool_rpy = _vec(rotation_rpy(HAND_TO_TOOL_ROTATION))
+    camera_rpy = _vec(rotation_rpy(spoon_camera_rotation()))
+    # The inertial origin is the link frame so calculateJacobian's local point (0, 0, 0), which is
+    # relative to the centre of mass, is the tool point itself.
+    return f"""
+  <link name="{TOOL_LINK}">
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="{SPOON_MASS}"/>
+      <inertia ixx="2e-5" ixy="0" ixz="0" iyy="2e-5" iyz="0" izz="2e-5"/></inertial>
+    {"".join(shapes)}
+  </link>
+  <joint name="spoon_mount" type="fixed">
+    <parent link="panda_hand"/><child link="{TOOL_LINK}"/>
+    <origin xyz="{_vec(HAND_TO_TOOL_POSITION)}" rpy="{tool_rpy}"/>
+  </joint>
+  <link name="{SPOON_CAMERA_LINK}">
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.005"/>
+      <inertia ixx="1e-7" ixy="0" ixz="0" iyy="1e-7" iyz="0" izz="1e-7"/></inertial>
+    <visual><origin xyz="0 0 -0.012" rpy="0 0 0"/><geometry><box size="0.012 0.012 0.012"/></geometry>
+      <material name="camera_black"><color rgba="0.1 0.1 0.1 1"/></material></visual>
+  </link>
+  <joint name="spoon_camera_mount" type="fixed">
+    <parent link="{TOOL_LINK}"/><child link="{SPOON_CAMERA_LINK}"/>
+    <origin xyz="{_vec(tuple(SPOON_CAMERA_EYE))}" rpy="{camera_rpy}"/>
+  </joint>
+"""
+
+
+def robot_urdf() -> Path:
+    """The Panda from pybullet_data with the spoon and its camera fixed to the hand."""
+    with _lock:
+        path = _asset_folder() / "panda_spoon.urdf"
+        if not path.exists():
+            panda_dir = Path(pybullet_data.getDataPath()) / "franka_panda"
+            text = (panda_dir / "panda.urdf").read_text()
+            # Render the collision meshes: ~3 k triangles instead of the visual meshes' ~100 k, which
+            # made TinyRenderer take 35 ms for even a 160x120 frame; grey so the arm shows on the cloth.
+            text = text.replace("package://meshes/visual/", "package://meshes/collision/")
+            text = text.replace("package://meshes/", f"{panda_dir / 'meshes'}/")
+            text = text.replace('rgba="1. 1. 1. 1."', 'rgba="0.78 0.78 0.80 1"')
+            text = text.replace("</robot>", _spoon_urdf() + "</robot>")
+            path.write_text(text)
+        return path
+
+
+@dataclass(frozen=True)
+class FaceTexture:
+    path: Path
+    width_m: float  # size of the textured quad
+    height_m: float
+    mouth_uv: tuple[float, float]  # mouth centre in texture coordinates (u right, v down, 0..1)
+
+
+# Crop of skimage.data.astronaut() around the face (rows, columns in pixels), and the mouth in it.
+# 1.58 mm per pixel makes the 95-pixel Haar face box about 15 cm wide, a real face's width.
+_FACE_ROWS = (25, 195)
+_FACE_COLUMNS = (150, 300)
+_MOUTH_PIXEL = (142, 225)  # (row, column) in the full photograph
+_METRES_PER_PIXEL = 0.00158
+
+
+def face_texture() -> FaceTexture:
+    from skimage import data  # imported here: skimage is slow to import and only the person needs it
+
+    with _lock:
+        path = _asset_folder() / "face.png"
+        if not path.exists():
+            photo = np.asarray(data.astronaut())
+            crop = photo[_FACE_ROWS[0] : _FACE_ROWS[1], _FACE_COLUMNS[0] : _FACE_COLUMNS[1]]
+            cv2.imwrite(str(path), cv2.cvtColor(np.ascontiguousarray(crop), cv2.COLOR_RGB2BGR))
+        rows = _FACE_ROWS[1] - _FACE_ROWS[0]
+        columns = _FACE_COLUMNS[1] - _FACE_COLUMNS[0]
+        mouth_uv = (
+            (_MOUTH_PIXEL[1] - _FACE_COLUMNS[0]) / columns,
+            (_MOUTH_PIXEL[0] - _FACE_ROWS[0]) / rows,
+        )
+        return FaceTexture(path, columns * _METRES_PER_PIXEL, rows * _METRES_PER_PIXEL, mouth_uv)

@@ -1,0 +1,421 @@
+"""The bowl and the food in it: small rigid sphere grains, and the ground truth of where they are.
+
+Grain tuning follows DESIGN.md ("Measured on this kind of machine"): a 1 mm contact breaking
+threshold, maximal coordinates, 10 solver iterations and no rolling friction. Grains touching each
+other form one simulation island that Bullet never puts to sleep on its own (some grain always
+jitters), so the food forces the bowl's grains to sleep once they have been still for a while and
+the spoon is away; the spoon wakes them by touching them. Sleeping grains cost almost nothing.
+
+Every world starts from the same settled pile: the grains are dropped and settled once per
+(food, count, seed) in a scratch client, and each world creates them at the settled positions.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as pb
+
+from feedd.drivers.protocol import FloatArray
+from sim import world
+from sim.spoon import BOWL_REGION_LOWER, BOWL_REGION_UPPER
+
+
+@dataclass(frozen=True)
+class FoodProfile:
+    name: str
+    grain_radius: float  # m
+    grain_mass: float  # kg; one sim grain stands for a small clump, so a good scoop weighs grams
+    lateral_friction: float
+    spinning_friction: float
+    angular_damping: float  # stands in for rolling friction, which costs solver time
+    rgba: tuple[float, float, float, float]
+    count: int
+
+
+FOOD_PROFILES: dict[str, FoodProfile] = {
+    # Fried rice: sticky and off-white/light yellow. A full spoon holds 35-40 grains, ~4.5-5 g (the paper's
+    # 4.8 g per bite with feedback, 3.2 g without).
+    "rice": FoodProfile(
+        name="rice",
+        grain_radius=0.00225,
+        grain_mass=0.00013,
+        lateral_friction=0.9,
+        spinning_friction=0.001,
+        angular_damping=0.9,
+        rgba=(0.96, 0.88, 0.62, 1.0),
+        count=300,
+    ),
+    # Peanuts: tan-brown, bigger and heavier, they roll and settle back into a scooped hole.
+    "peanuts": FoodProfile(
+        name="peanuts",
+        grain_radius=0.0035,
+        grain_mass=0.00045,
+        lateral_friction=0.6,
+        spinning_friction=0.001,
+        angular_damping=0.6,
+        rgba=(0.74, 0.52, 0.30, 1.0),
+        count=180,
+    ),
+}
+
+_SLEEP_CHECK_PERIOD = 0.25  # s of sim time
+_STILL_SPEED = 0.01  # m/s
+_STILL_CHECKS = 2  # consecutive still checks before the bowl's grains are put to sleep
+
+
+def bowl_cap_radius() -> float:
+    """Radius of the sphere whose cap is the bowl's inner surface."""
+    return (world.BOWL_INNER_RADIUS**2 + world.BOWL_DEPTH**2) / (2 * world.BOWL_DEPTH)
+
+
+def bowl_inner_height(r: FloatArray | float) -> FloatArray | float:
+    """Height of the bowl's inner surface above the table at radius ``r`` from its axis."""
+    sphere = bowl_cap_radius()
+    return world.BOWL_FLOOR + sphere - np.sqrt(sphere**2 - np.minimum(r, world.BOWL_INNER_RADIUS) ** 2)
+
+
+def bowl_mesh(segments: int = 32, rings: int = 10) -> tuple[list[list[float]], list[int]]:
+    """Vertices and triangle indices of the bowl (origin at the bowl's axis on the table): an inner
+    and an outer spherical cap joined by a flat rim. Two skins so a grain cannot pass through."""
+    sphere = bowl_cap_radius()
+    top = math.asin(world.BOWL_INNER_RADIUS / sphere)
+    inner: list[list[float]] = []
+    outer: list[list[float]] = []
+    for i in range(rings + 1):
+        polar = top * i / rings
+        for j in range(segments):
+            azimuth = 2 * math.pi * j / segments
+            c, s = math.cos(azimuth), math.sin(azimuth)
+            for radius, target in ((sphere, inner), (sphere + world.BOWL_WALL, outer)):
+                r = radius * math.sin(polar)
+                z = world.BOWL_FLOOR + sphere - radius * math.cos(polar)
+                target.append([r * c, r * s, z])
+    vertices = inner + outer
+    offset = len(inner)
+    indices: list[int] = []
+
+    def quad(a: int, b: int, c: int, d: int) -> None:
+        indices.extend([a, b, c, a, c, d])
+
+    for i in range(rings):
+        for j in range(segments):
+            a, b = i * segments + j, i * segments + (j + 1) % segments
+            c, d = b + segments, a + segments
+            quad(a, b, c, d)
+            quad(offset + a, offset + d, offset + c, offset + b)
+    rim = rings * segments
+    for j in range(segments):
+        a, b = rim + j, rim + (j + 1) % segments
+        quad(a, offset + a, offset + b, b)
+    return vertices, indices
+
+
+def create_bowl(client: int) -> int:
+    vertices, indices = bowl_mesh()
+    collision = pb.createCollisionShape(
+        pb.GEOM_MESH,
+        vertices=vertices,
+        indices=indices,
+        flags=pb.GEOM_FORCE_CONCAVE_TRIMESH,
+        physicsClientId=client,
+    )
+    visual = pb.createVisualShape(
+        pb.GEOM_MESH, vertices=vertices, indices=indices, rgbaColor=world.BOWL_RGBA, physicsClientId=client
+    )
+    # Maximal coordinates: a static rigid body does not join the grains' simulation island,
+    # a static multibody would keep it awake.
+    return pb.createMultiBody(
+        0,
+        collision,
+        visual,
+        basePosition=world.BOWL_CENTRE.tolist(),
+        useMaximalCoordinates=True,
+        physicsClientId=client,
+    )
+
+
+def create_table(client: int) -> int:
+    (x0, x1), (y0, y1) = world.TABLE_X_RANGE, world.TABLE_Y_RANGE
+    half = [(x1 - x0) / 2, (y1 - y0) / 2, world.TABLE_THICKNESS / 2]
+    centre = [(x0 + x1) / 2, (y0 + y1) / 2, world.TABLE_TOP_Z - world.TABLE_THICKNESS / 2]
+    collision = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=client)
+    visual = pb.createVisualShape(
+        pb.GEOM_BOX, halfExtents=half, rgbaColor=world.TABLE_RGBA, physicsClientId=client
+    )
+    return pb.createMultiBody(
+        0, collision, visual, basePosition=centre, useMaximalCoordinates=True, physicsClientId=client
+    )
+
+
+def _grain_visual(client: int, profile: FoodProfile) -> int:
+    # An icosahedron: a 4 mm grain is a few pixels wide, and TinyRenderer's cost grows with
+    # triangles (a GEOM_SPHERE visual has hundreds).
+    t = (1 + math.sqrt(5)) / 2
+    raw = np.array(
+        [
+            [-1, t, 0],
+            [1, t, 0],
+            [-1, -t, 0],
+            [1, -t, 0],
+            [0, -1, t],
+            [0, 1, t],
+            [0, -1, -t],
+            [0, 1, -t],
+            [t, 0, -1],
+            [t, 0, 1],
+            [-t, 0, -1],
+            [-t, 0, 1],
+        ],
+        dtype=float,
+    )
+    vertices = raw / np.linalg.norm(raw, axis=1, keepdims=True) * profile.grain_radius
+    faces = [
+        0,
+        11,
+        5,
+        0,
+        5,
+        1,
+        0,
+        1,
+        7,
+        0,
+        7,
+        10,
+        0,
+        10,
+        11,
+        1,
+        5,
+        9,
+        5,
+        11,
+        4,
+        11,
+        10,
+        2,
+        10,
+        7,
+        6,
+        7,
+        1,
+        8,
+        3,
+        9,
+        4,
+        3,
+        4,
+        2,
+        3,
+        2,
+        6,
+        3,
+        6,
+        8,
+        3,
+        8,
+        9,
+        4,
+        9,
+        5,
+        2,
+        4,
+        11,
+        6,
+        2,
+        10,
+        8,
+        6,
+        7,
+        9,
+        8,
+        1,
+    ]
+    normals = (vertices / profile.grain_radius).tolist()
+    return pb.createVisualShape(
+        pb.GEOM_MESH,
+        vertices=vertices.tolist(),
+        indices=faces,
+        normals=normals,
+        rgbaColor=profile.rgba,
+        physicsClientId=client,
+    )
+
+
+def _create_grains(client: int, profile: FoodProfile, positions: FloatArray) -> list[int]:
+    if len(positions) == 0:
+        return []
+    collision = pb.createCollisionShape(pb.GEOM_SPHERE, radius=profile.grain_radius, physicsClientId=client)
+    visual = _grain_visual(client, profile)
+    created = pb.createMultiBody(
+        profile.grain_mass,
+        collision,
+        visual,
+        basePosition=[0, 0, 0],
+        batchPositions=np.asarray(positions).tolist(),
+        useMaximalCoordinates=True,
+        physicsClientId=client,
+    )
+    grains = [created] if isinstance(created, int) else list(created)
+    for grain in grains:
+        pb.changeDynamics(
+            grain,
+            -1,
+            lateralFriction=profile.lateral_friction,
+            spinningFriction=profile.spinning_friction,
+            rollingFriction=0.0,
+            restitution=0.0,
+            angularDamping=profile.angular_damping,
+            activationState=pb.ACTIVATION_STATE_ENABLE_SLEEPING,
+            physicsClientId=client,
+        )
+    return grains
+
+
+def configure_physics(client: int) -> None:
+    pb.setGravity(0, 0, -world.GRAVITY, physicsClientId=client)
+    pb.setPhysicsEngineParameter(
+        fixedTimeStep=1.0 / world.PHYSICS_HZ,
+        numSolverIterations=10,
+        contactBreakingThreshold=0.001,
+        physicsClientId=client,
+    )
+
+
+def drop_positions(profile: FoodProfile, count: int, rng: np.random.Generator) -> FloatArray:
+    """Grain centres in loose layers following the bowl's inner surface, for the settle run."""
+    spacing = 2.1 * profile.grain_radius
+    reach = world.BOWL_INNER_RADIUS - 2 * profile.grain_radius
+    points: list[list[float]] = []
+    layer = 0
+    while len(points) < 4 * count:  # candidates for a mound, not just the bottom layers
+        offset = 0.5 * spacing * (layer % 2)
+        grid = np.arange(-reach, reach, spacing) + offset
+        for x in grid:
+            for y in grid:
+                r = math.hypot(x, y)
+                if r > reach:
+                    continue
+                z = float(bowl_inner_height(r)) + 1.2 * profile.grain_radius + layer * spacing
+                jitter = rng.uniform(-0.1, 0.1, size=2) * profile.grain_radius
+                points.append([x + jitter[0], y + jitter[1], z])
+        layer += 1
+    # A mound in the middle (about 25 degrees, what sticky rice holds), not a flat layer.
+    chosen = np.array(points)
+    order = np.argsort(np.hypot(chosen[:, 0], chosen[:, 1]) + 2 * chosen[:, 2])
+    return chosen[order[:count]] + world.BOWL_CENTRE
+
+
+_settled: dict[tuple[str, int, int], FloatArray] = {}
+_settled_lock = threading.Lock()
+
+
+def settled_positions(profile: FoodProfile, count: int, seed: int, settle_time: float = 1.5) -> FloatArray:
+    """Grain centres of a pile dropped into the bowl and settled (cached per food, count, seed)."""
+    key = (profile.name, count, seed)
+    with _settled_lock:
+        if key not in _settled:
+            client = pb.connect(pb.DIRECT)
+            try:
+                configure_physics(client)
+                create_table(client)
+                create_bowl(client)
+                grains = _create_grains(
+                    client, profile, drop_positions(profile, count, np.random.default_rng(seed))
+                )
+                for _ in range(int(settle_time * world.PHYSICS_HZ)):
+                    pb.stepSimulation(physicsClientId=client)
+                _settled[key] = np.array(
+                    [pb.getBasePositionAndOrientation(g, physicsClientId=client)[0] for g in grains]
+                ).reshape(-1, 3)
+            finally:
+                pb.disconnect(client)
+        return _settled[key].copy()
+
+
+class Food:
+    """The grains of one world. Engine thread only."""
+
+    def __init__(self, client: int, profile: FoodProfile, count: int, seed: int) -> None:
+        self._client = client
+        self.profile = profile
+        self.grains: list[int] = _create_grains(client, profile, settled_positions(profile, count, seed))
+        self.grams_eaten = 0.0
+        self.grains_eaten = 0
+        self._next_sleep_check = 0.0
+        self._still_checks = 0
+        self._force_sleep()
+
+    @property
+    def grain_grams(self) -> float:
+        return self.profile.grain_mass * 1000.0
+
+    def positions(self) -> FloatArray:
+        return np.array(
+            [pb.getBasePositionAndOrientation(g, physicsClientId=self._client)[0] for g in self.grains]
+        ).reshape(-1, 3)
+
+    def on_spoon(self, tool_pose: FloatArray) -> list[int]:
+        """Grains whose centres lie in the spoon bowl's region of the tool frame."""
+        if not self.grains:
+            return []
+        positions = self.positions()
+        local = (positions - tool_pose[:3, 3]) @ tool_pose[:3, :3]
+        inside = np.all((local >= BOWL_REGION_LOWER) & (local <= BOWL_REGION_UPPER), axis=1)
+        return [g for g, keep in zip(self.grains, inside, strict=True) if keep]
+
+    def grams_on_spoon(self, tool_pose: FloatArray) -> float:
+        return len(self.on_spoon(tool_pose)) * self.grain_grams
+
+    def in_bowl(self, positions: FloatArray) -> FloatArray:
+        offset = positions - world.BOWL_CENTRE
+        return (np.hypot(offset[:, 0], offset[:, 1]) < world.BOWL_INNER_RADIUS) & (
+            offset[:, 2] < world.BOWL_FLOOR + world.BOWL_DEPTH + 0.01
+        )
+
+    def grams_in_bowl(self) -> float:
+        return (
+            int(np.count_nonzero(self.in_bowl(self.positions()))) * self.grain_grams if self.grains else 0.0
+        )
+
+    def eat(self, grains: list[int]) -> float:
+        """Remove ``grains`` from the world as eaten; returns their grams."""
+        for grain in grains:
+            pb.removeBody(grain, physicsClientId=self._client)
+        eaten = set(grains)
+        self.grains = [g for g in self.grains if g not in eaten]
+        grams = len(grains) * self.grain_grams
+        self.grams_eaten += grams
+        self.grains_eaten += len(grains)
+        return grams
+
+    def maintain_sleep(self, now: float, tool_position: FloatArray) -> None:
+        """Put the bowl's grains to sleep once they have been still and the spoon is away."""
+        if now < self._next_sleep_check or not self.grains:
+            return
+        self._next_sleep_check = now + _SLEEP_CHECK_PERIOD
+        offset = tool_position - world.BOWL_CENTRE
+        if math.hypot(offset[0], offset[1]) < world.BOWL_INNER_RADIUS + 0.05 and offset[2] < 0.12:
+            self._still_checks = 0
+            return
+        speeds = np.array(
+            [np.linalg.norm(pb.getBaseVelocity(g, physicsClientId=self._client)[0]) for g in self.grains]
+        )
+        in_bowl = self.in_bowl(self.positions())
+        if np.any(speeds[in_bowl] > _STILL_SPEED):
+            self._still_checks = 0
+            return
+        self._still_checks += 1
+        if self._still_checks >= _STILL_CHECKS:
+            self._force_sleep([g for g, keep in zip(self.grains, in_bowl, strict=True) if keep])
+            self._still_checks = 0
+
+    def _force_sleep(self, grains: list[int] | None = None) -> None:
+        for grain in self.grains if grains is None else grains:
+            pb.changeDynamics(
+                grain, -1, activationState=pb.ACTIVATION_STATE_SLEEP, physicsClientId=self._client
+            )

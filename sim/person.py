@@ -1,0 +1,274 @@
+"""The person across the table: a head with a photographed face, scripted head motion, the bite.
+
+The head is visual only (no collision shape): the spoon's bowl has to reach the mouth point on the
+face, and a collision would stop it 2 cm short. Head motions are seeded so runs repeat.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import pybullet as pb
+
+from feedd.drivers.protocol import FloatArray
+from sim import world
+from sim.assets import FaceTexture, face_texture
+from sim.settings import HeadMotionKind
+
+# Head frame: origin at the head's centre (the pivot of its turns), x = the face's normal, z up.
+FACE_FORWARD = 0.09  # the face quad's plane, in front of the centre
+FACE_CENTRE_HEIGHT = 0.02
+HEAD_SEMI_AXES = (0.085, 0.078, 0.11)
+HAIR_RGBA = (0.45, 0.32, 0.18, 1.0)
+TORSO_HALF_EXTENTS = (0.11, 0.20, 0.20)
+TORSO_RGBA = (0.90, 0.45, 0.15, 1.0)
+
+
+def mouth_in_head(face: FaceTexture) -> FloatArray:
+    u, v = face.mouth_uv
+    return np.array([FACE_FORWARD, (u - 0.5) * face.width_m, FACE_CENTRE_HEIGHT + (0.5 - v) * face.height_m])
+
+
+def head_rotation(yaw: float, pitch: float) -> FloatArray:
+    cy, sy, cp, sp = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch)
+    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+    return rz @ ry
+
+
+@dataclass(frozen=True)
+class HeadOffset:
+    """The head's departure from its nominal pose: a translation of its centre and a turn and nod."""
+
+    translation: FloatArray
+    yaw: float = 0.0
+    pitch: float = 0.0  # positive nods the face down
+
+
+class HeadMotion(Protocol):
+    def offset(self, t: float, spoon_position: FloatArray) -> HeadOffset: ...
+
+
+class StillHead:
+    def offset(self, t: float, spoon_position: FloatArray) -> HeadOffset:
+        return HeadOffset(np.zeros(3))
+
+
+class DriftingHead:
+    """A slow sway of a few centimetres: two incommensurate sines per axis."""
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        self._amplitudes = np.array([0.015, 0.025, 0.010])
+        self._periods = rng.uniform(7.0, 14.0, size=(2, 3))
+        self._phases = rng.uniform(0, 2 * math.pi, size=(2, 3))
+
+    def offset(self, t: float, spoon_position: FloatArray) -> HeadOffset:
+        waves = np.sin(2 * math.pi * t / self._periods + self._phases)
+        return HeadOffset(self._amplitudes * waves.mean(axis=0) * 1.4)
+
+
+class LookingAroundHead:
+    """Turns the head left and right by up to about 18 degrees, with a little nodding."""
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        self._yaw_amplitude = math.radians(rng.uniform(15.0, 20.0))
+        self._yaw_period = rng.uniform(6.0, 10.0)
+        self._pitch_period = rng.uniform(9.0, 13.0)
+        self._phases = rng.uniform(0, 2 * math.pi, size=2)
+
+    def offset(self, t: float, spoon_position: FloatArray) -> HeadOffset:
+        yaw = self._yaw_amplitude * math.sin(2 * math.pi * t / self._yaw_period + self._phases[0])
+        pitch = math.radians(5.0) * math.sin(2 * math.pi * t / self._pitch_period + self._phases[1])
+        return HeadOffset(np.zeros(3), yaw=yaw, pitch=pitch)
+
+
+class LeaningInHead:
+    """Now and then leans a few centimetres toward the spoon (or forward, when it is far), then back."""
+
+    _RAMP = 0.8  # s
+    _HOLD = 1.5  # s
+    _NEAR = 0.35  # m: a spoon closer than this is leaned toward
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        self._rng = rng
+        self._start = float(rng.uniform(2.0, 5.0))
+        self._distance = float(rng.uniform(0.03, 0.05))
+        self._direction: FloatArray | None = None
+
+    def offset(self, t: float, spoon_position: FloatArray) -> HeadOffset:
+        elapsed = t - self._start
+        length = 2 * self._RAMP + self._HOLD
+        if elapsed < 0:
+            return HeadOffset(np.zeros(3))
+        if elapsed > length:
+            self._start = t + float(self._rng.uniform(4.0, 9.0))
+            self._distance = float(self._rng.uniform(0.03, 0.05))
+            self._direction = None
+            return HeadOffset(np.zeros(3))
+        if self._direction is None:
+            toward = np.asarray(spoon_position, dtype=float) - world.MOUTH_NOMINAL
+            norm = float(np.linalg.norm(toward))
+            self._direction = toward / norm if 1e-6 < norm < self._NEAR else np.array([-1.0, 0.0, 0.0])
+        ramp = min(elapsed, length - elapsed, self._RAMP) / self._RAMP
+        smooth = 0.5 - 0.5 * math.cos(math.pi * min(ramp, 1.0))
+        return HeadOffset(self._direction * self._distance * smooth, pitch=math.radians(6.0) * smooth)
+
+
+def head_motion(kind: HeadMotionKind, rng: np.random.Generator) -> HeadMotion:
+    if kind == "drift":
+        return DriftingHead(rng)
+    if kind == "look_around":
+        return LookingAroundHead(rng)
+    if kind == "lean_in":
+        return LeaningInHead(rng)
+    return StillHead()
+
+
+class BiteWatcher:
+    """Decides when the person takes the bite: spoon at the mouth and nearly still for a while.
+
+    After a bite it waits for the spoon to leave before the next one, so one visit is one bite.
+    """
+
+    def __init__(self, reach: float, dwell: float, still_speed: float) -> None:
+        self.reach = reach
+        self.dwell = dwell
+        self.still_speed = still_speed
+        self._last: tuple[float, FloatArray] | None = None
+        self._held = 0.0
+        self._bitten = False
+
+    def update(self, now: float, spoon: FloatArray, mouth: FloatArray) -> bool:
+        spoon = np.asarray(spoon, dtype=float)
+        last, self._last = self._last, (now, spoon.copy())
+        if last is None or now <= last[0]:
+            return False
+        distance = float(np.linalg.norm(spoon - mouth))
+        if self._bitten:
+            if distance > 1.5 * self.reach:
+                self._bitten = False
+            return False
+        speed = float(np.linalg.norm(spoon - last[1])) / (now - last[0])
+        if distance <= self.reach and speed <= self.still_speed:
+            self._held += now - last[0]
+        else:
+            self._held = 0.0
+        if self._held >= self.dwell:
+            self._held = 0.0
+            self._bitten = True
+            return True
+        return False
+
+
+def _ellipsoid_mesh(
+    semi_axes: tuple[float, float, float], segments: int = 12, rings: int = 8
+) -> tuple[list[list[float]], list[int], list[list[float]]]:
+    vertices: list[list[float]] = []
+    normals: list[list[float]] = []
+    for i in range(rings + 1):
+        polar = math.pi * i / rings
+        for j in range(segments + 1):
+            azimuth = 2 * math.pi * j / segments
+            unit = [math.sin(polar) * math.cos(azimuth), math.sin(polar) * math.sin(azimuth), math.cos(polar)]
+            vertices.append([unit[k] * semi_axes[k] for k in range(3)])
+            normals.append(unit)
+    indices: list[int] = []
+    for i in range(rings):
+        for j in range(segments):
+            a, b = i * (segments + 1) + j, i * (segments + 1) + j + 1
+            c, d = b + segments + 1, a + segments + 1
+            indices.extend([a, d, b, b, d, c])
+    return vertices, indices, normals
+
+
+class Person:
+    """The head and torso bodies; moves the head each substep. Physics thread only."""
+
+    def __init__(self, client: int, motion: HeadMotion) -> None:
+        self._client = client
+        self._motion = motion
+        self.face = face_texture()
+        self.mouth_local = mouth_in_head(self.face)
+        nominal_rotation = head_rotation(world.HEAD_YAW_NOMINAL, 0.0)
+        self._nominal_centre = world.MOUTH_NOMINAL - nominal_rotation @ self.mouth_local
+        self._pose = np.eye(4)
+        self._face = self._create_face()
+        self._skull = self._create_skull()
+        self._create_torso()
+        self.update(0.0, world.HOME_TOOL_POSITION)
+
+    def _create_face(self) -> int:
+        w, h = self.face.width_m, self.face.height_m
+        x, zc = FACE_FORWARD, FACE_CENTRE_HEIGHT
+        # Seen from the front, image right is the person's left (+y); texture v runs down the image.
+        vertices = [
+            [x, -w / 2, zc + h / 2],
+            [x, w / 2, zc + h / 2],
+            [x, w / 2, zc - h / 2],
+            [x, -w / 2, zc - h / 2],
+        ]
+        uvs = [[0.0, 1.0], [1.0, 1.0], [1.0, 0.0], [0.0, 0.0]]
+        visual = pb.createVisualShape(
+            pb.GEOM_MESH,
+            vertices=vertices,
+            indices=[0, 2, 1, 0, 3, 2],
+            uvs=uvs,
+            normals=[[1.0, 0.0, 0.0]] * 4,
+            rgbaColor=[1, 1, 1, 1],
+            physicsClientId=self._client,
+        )
+        body = pb.createMultiBody(0, -1, visual, useMaximalCoordinates=True, physicsClientId=self._client)
+        texture = pb.loadTexture(str(self.face.path), physicsClientId=self._client)
+        pb.changeVisualShape(
+            body, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], physicsClientId=self._client
+        )
+        return body
+
+    def _create_skull(self) -> int:
+        vertices, indices, normals = _ellipsoid_mesh(HEAD_SEMI_AXES)
+        visual = pb.createVisualShape(
+            pb.GEOM_MESH,
+            vertices=vertices,
+            indices=indices,
+            normals=normals,
+            rgbaColor=HAIR_RGBA,
+            visualFramePosition=[0.0, 0.0, 0.03],
+            physicsClientId=self._client,
+        )
+        return pb.createMultiBody(0, -1, visual, useMaximalCoordinates=True, physicsClientId=self._client)
+
+    def _create_torso(self) -> None:
+        visual = pb.createVisualShape(
+            pb.GEOM_BOX, halfExtents=TORSO_HALF_EXTENTS, rgbaColor=TORSO_RGBA, physicsClientId=self._client
+        )
+        rotation = head_rotation(world.HEAD_YAW_NOMINAL, 0.0)
+        centre = self._nominal_centre + rotation @ np.array([-0.05, 0.0, -0.13 - TORSO_HALF_EXTENTS[2]])
+        pb.createMultiBody(
+            0,
+            -1,
+            visual,
+            basePosition=centre.tolist(),
+            baseOrientation=pb.getQuaternionFromEuler([0, 0, world.HEAD_YAW_NOMINAL]),
+            useMaximalCoordinates=True,
+            physicsClientId=self._client,
+        )
+
+    def update(self, t: float, spoon_position: FloatArray) -> None:
+        offset = self._motion.offset(t, spoon_position)
+        rotation = head_rotation(world.HEAD_YAW_NOMINAL + offset.yaw, offset.pitch)
+        self._pose[:3, :3] = rotation
+        self._pose[:3, 3] = self._nominal_centre + offset.translation
+        quaternion = world.matrix_quaternion(rotation).tolist()
+        for body in (self._face, self._skull):
+            pb.resetBasePositionAndOrientation(
+                body, self._pose[:3, 3].tolist(), quaternion, physicsClientId=self._client
+            )
+
+    def head_pose(self) -> FloatArray:
+        return self._pose.copy()
+
+    def mouth_position(self) -> FloatArray:
+        return self._pose[:3, :3] @ self.mouth_local + self._pose[:3, 3]

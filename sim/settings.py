@@ -1,0 +1,86 @@
+"""The sim driver's settings (``[driver.settings]`` in the config), validated strictly.
+
+An unknown or invalid key is a ConfigError naming the key's path, e.g.
+``driver.settings.scene_camera.fps: unknown setting``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from feedd.errors import ConfigError
+
+SETTINGS_PATH = "driver.settings"
+
+HeadMotionKind = Literal["still", "drift", "look_around", "lean_in"]
+FoodKind = Literal["rice", "peanuts"]
+
+
+class SceneCameraSettings(BaseModel):
+    """320x240 takes about 16 ms per TinyRenderer frame (bench/bench_sim.py); 5 Hz is enough for a
+    mouth tracker with a latency budget of a few hundred ms and costs 8 % of a core. At 45 degrees
+    the face, 0.55 m away, is about 75 px wide: above the Haar detector's 40 px minimum."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    width: int = Field(default=320, gt=0, le=1920, description="pixels")
+    height: int = Field(default=240, gt=0, le=1080, description="pixels")
+    rate_hz: float = Field(
+        default=5.0, ge=0.0, le=60.0, description="frames per second of sim time; 0 stops it"
+    )
+    vertical_fov_deg: float = Field(default=45.0, gt=5.0, lt=150.0, description="degrees")
+
+
+class SpoonCameraSettings(SceneCameraSettings):
+    """The spoon check needs one frame of a still spoon; 160x120 (about 12 ms a frame) shows the
+    spoon's bowl about 40 px wide (1,500 pixels of spoon for its hue histogram), and 10 Hz keeps
+    the check's wait short."""
+
+    width: int = Field(default=160, gt=0, le=1920, description="pixels")
+    height: int = Field(default=120, gt=0, le=1080, description="pixels")
+    rate_hz: float = Field(
+        default=10.0, ge=0.0, le=60.0, description="frames per second of sim time; 0 stops it"
+    )
+    vertical_fov_deg: float = Field(default=60.0, gt=5.0, lt=150.0, description="degrees")
+
+
+class SimSettings(BaseModel):
+    """Defaults chosen for cost on 2 cores: TinyRenderer is the sim's expense (DESIGN.md)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    food: FoodKind = "rice"
+    grain_count: int | None = Field(
+        default=None, ge=0, le=2000, description="grains in the bowl; default: the food's profile"
+    )
+    head_motion: HeadMotionKind = "still"
+    bite_reach: float = Field(
+        default=0.035, gt=0.0, le=0.2, description="m: spoon tool point within this of the true mouth"
+    )
+    bite_dwell: float = Field(
+        default=0.6, ge=0.0, le=30.0, description="s the spoon must stay near the mouth and nearly still"
+    )
+    bite_still_speed: float = Field(
+        default=0.02, gt=0.0, le=1.0, description="m/s: the spoon counts as nearly still below this"
+    )
+    scene_camera: SceneCameraSettings = SceneCameraSettings()
+    spoon_camera: SpoonCameraSettings = SpoonCameraSettings()
+    start_joints: list[float] | None = Field(
+        default=None, min_length=7, max_length=7, description="rad; default: the home configuration"
+    )
+
+
+def parse_settings(raw: Mapping[str, object]) -> SimSettings:
+    """Validate ``raw``; a bad key raises ConfigError with the key's full path."""
+    try:
+        return SimSettings.model_validate(dict(raw))
+    except ValidationError as error:
+        problems = []
+        for item in error.errors():
+            path = ".".join([SETTINGS_PATH, *(str(part) for part in item["loc"])])
+            reason = "unknown setting" if item["type"] == "extra_forbidden" else item["msg"]
+            problems.append(f"{path}: {reason}")
+        raise ConfigError("; ".join(problems)) from None

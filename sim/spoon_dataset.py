@@ -1,0 +1,353 @@
+"""Spoon-camera images from the real sim, each with the true grams on the spoon.
+
+The data that fits the spoon check (bench/fit_spoon.py) and tests it on rendered frames. Every image
+is taken through the driver's spoon camera with the spoon where the controller looks at it:
+
+- placed: k grains from the top of the pile dropped into the spoon's bowl around a random spot,
+  settled, photographed above the bowl, then put back where they came from (about half a second of
+  wall time each: the pile sleeps, only the k grains move);
+- scooped: the demonstrated scoop replayed at 1/5 speed at a random point of the scoop rectangle and
+  lifted above the bowl, as the controller does (about 20 s each: the grains near the spoon are
+  awake), then tipped out over the bowl and photographed again, empty;
+- empty: the empty spoon above the bowl and in front of the mouth (where the controller watches for
+  the bite to be taken).
+
+The check poses are jittered by about a centimetre and a few degrees: a motion ends near its goal,
+not on it. Everything is seeded.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import pybullet as pb
+from numpy.typing import NDArray
+
+from feedd.drivers.protocol import Driver, DriverError, FloatArray, Frame
+from sim.engine import SimEngine
+from sim.ik import solve_pose
+from sim.scene import SUBSTEP, SimWorld
+from sim.scoop_demo import ScoopDemo, load_demo, move_to_pose, replay_demo, tool_rotation
+from sim.spoon import BOWL_REGION_UPPER, SPOON_BOXES
+
+SampleKind = Literal["placed", "scooped", "tipped", "empty"]
+Where = Literal["above_bowl", "mouth"]
+
+# A heaped spoon of each food; placed samples draw 1..this many grains. Rice: 35-40 grains are about
+# 5 g (sim/food.py); peanuts: a replayed scoop lifted up to 17 (7.7 g).
+FULL_SPOON_GRAINS = {"rice": 40, "peanuts": 18}
+
+# The spoon bowl's floor (the first of sim/spoon.py's boxes) in the tool frame: grains are laid on it,
+# upper layers reaching wider up the 45 degree side walls.
+_FLOOR_HALF = SPOON_BOXES[0].half_extents[:2]
+_WALL_TOP_Y = float(BOWL_REGION_UPPER[1])  # the side walls' top edges, where "on the spoon" ends
+_CAPTURE_RATE_HZ = 10.0  # any rate > 0: a camera that is switched on renders at the next substep
+_TIP_PITCH = math.radians(100.0)  # past upside down: the grains fall out over the bowl
+
+
+@dataclass(frozen=True, eq=False)
+class SpoonSample:
+    kind: SampleKind
+    where: Where
+    grams: float  # true grams on the spoon when the image was taken
+    grains: int
+    rgb: NDArray[np.uint8]
+
+
+@dataclass(frozen=True, eq=False)
+class SpoonPoses:
+    """Tool poses (4x4, base frame) of the spoon check, from the controller's config."""
+
+    calibration: FloatArray  # over the light table, for the empty-spoon calibration image
+    above_bowl: FloatArray  # where the scoop is checked
+    mouth: FloatArray  # in front of the mouth, where the bite is watched for
+    scoop_centre: FloatArray  # the food surface at the centre of the scoop rectangle (m)
+    scoop_rectangle: tuple[float, float]  # long side, short side (m)
+    scoop_yaw: float  # direction of the long side (rad)
+
+
+@dataclass(frozen=True)
+class CollectionPlan:
+    placed: int = 100  # placed grains, checked above the bowl
+    placed_at_mouth: int = 30  # placed grains in front of the mouth (before the bite)
+    empty: int = 40  # the empty spoon above the bowl
+    empty_at_mouth: int = 40  # the empty spoon in front of the mouth (after the bite)
+    scoops: int = 3  # about 25 s of wall time each
+    max_grains: int | None = None  # default: FULL_SPOON_GRAINS of the food
+    settle_s: float = 0.4  # sim time for placed grains to come to rest (about a hundred physics steps)
+    # The planner calls a goal reached within 5 mm and 2 degrees (feedd/motion/planner.py Tolerance).
+    jitter_m: float = 0.005
+    jitter_rad: float = math.radians(2.0)
+    scoop_slowdown: float = 5.0  # the feeding paper's 1/5 speed
+
+
+@dataclass(frozen=True, eq=False)
+class SpoonDataset:
+    food: str
+    calibration_rgb: NDArray[np.uint8]  # the empty spoon at the calibration pose
+    samples: tuple[SpoonSample, ...]
+    wall_s: float  # how long the collection took
+
+    def grams(self) -> FloatArray:
+        return np.array([s.grams for s in self.samples])
+
+    def images(self) -> list[NDArray[np.uint8]]:
+        return [s.rgb for s in self.samples]
+
+
+@dataclass(frozen=True)
+class GrainLoan:
+    """Grains lifted off the pile, and where they lay, so they can go back."""
+
+    grains: tuple[int, ...]
+    positions: FloatArray
+    orientations: FloatArray
+
+
+def collector_settings(food: str) -> dict[str, object]:
+    """Sim settings for a collection: cameras off (the collector renders the spoon camera itself), and
+    no bites: the spoon waits in front of the mouth for longer than the bite's dwell, and a bite would
+    eat the placed grains."""
+    return {
+        "food": food,
+        "scene_camera": {"rate_hz": 0.0},
+        "spoon_camera": {"rate_hz": 0.0},
+        "bite_reach": 0.001,
+    }
+
+
+def engine_of(driver: Driver) -> SimEngine:
+    engine = driver.extras.get("engine")
+    if not isinstance(engine, SimEngine):
+        raise DriverError("not a sim driver: extras['engine'] is missing")
+    return engine
+
+
+async def capture_spoon(driver: Driver) -> Frame:
+    """One fresh spoon-camera frame: the camera renders at the next physics substep, then stops."""
+    camera = driver.cameras["spoon"]
+    before = driver.clock.now()
+    camera.set_rate(_CAPTURE_RATE_HZ)
+    try:
+        await driver.clock.advance(SUBSTEP)
+        frame = camera.latest()
+    finally:
+        camera.set_rate(0.0)
+    if frame is None or frame.stamp <= before:
+        raise DriverError("the spoon camera gave no fresh frame")
+    return frame
+
+
+async def hold(driver: Driver, seconds: float, tick: float = 0.02) -> None:
+    for _ in range(max(1, round(seconds / tick))):
+        await driver.clock.advance(tick)
+
+
+def jittered(pose: FloatArray, rng: np.random.Generator, offset_m: float, angle_rad: float) -> FloatArray:
+    """``pose`` moved by up to ``offset_m`` per axis and turned by up to ``angle_rad`` about a random axis."""
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    angle = rng.uniform(0.0, angle_rad)
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    turn = np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * (k @ k)
+    out = np.array(pose, dtype=float)
+    out[:3, :3] = turn @ out[:3, :3]
+    out[:3, 3] += rng.uniform(-offset_m, offset_m, size=3)
+    return out
+
+
+def spoon_spots(grain_radius: float, layers: int = 4) -> FloatArray:
+    """Grain centres (tool frame) that fill the spoon's bowl in layers without overlapping: a grid on
+    the floor, each layer offset by half a grain and reaching wider up the 45 degree side walls."""
+    spacing = 2.05 * grain_radius
+    spots: list[list[float]] = []
+    for layer in range(layers):
+        z = grain_radius + 0.0005 + layer * 1.8 * grain_radius
+        half_x = _FLOOR_HALF[0] - grain_radius
+        # A sphere touching a 45 degree wall through (y = floor half, z = 0) has |y| = half + z - r*sqrt(2);
+        # above the walls' top edge a grain would roll off.
+        half_y = min(_FLOOR_HALF[1] + z - grain_radius * math.sqrt(2.0), _WALL_TOP_Y - grain_radius)
+        shift = 0.5 * spacing * (layer % 2)
+        for x in np.arange(-half_x, half_x + 1e-9, spacing) + shift:
+            for y in np.arange(-half_y, half_y + 1e-9, spacing) + shift:
+                if abs(x) <= half_x + 1e-9 and abs(y) <= half_y + 1e-9:
+                    spots.append([float(x), float(y), z])
+    return np.array(spots)
+
+
+def choose_spots(spots: FloatArray, count: int, rng: np.random.Generator) -> FloatArray:
+    """``count`` spots heaped round a random point: nearest first, a random cost per layer deciding
+    between a spread single layer and a heap."""
+    centre = np.array(
+        [rng.uniform(-_FLOOR_HALF[0], _FLOOR_HALF[0]), rng.uniform(-_FLOOR_HALF[1], _FLOOR_HALF[1])]
+    )
+    height_cost = rng.uniform(0.5, 4.0)  # metres of floor distance one metre of height is worth
+    cost = (
+        np.hypot(*(spots[:, :2] - centre).T) + height_cost * spots[:, 2] + rng.uniform(0, 0.002, len(spots))
+    )
+    return spots[np.argsort(cost)[:count]]
+
+
+def lift_onto_spoon(world: SimWorld, count: int, rng: np.random.Generator) -> GrainLoan:
+    """Move the ``count`` highest grains in the bowl into the spoon's bowl (engine thread)."""
+    food = world.food
+    positions = food.positions()
+    in_bowl = np.flatnonzero(food.in_bowl(positions))
+    top = in_bowl[np.argsort(-positions[in_bowl, 2])][:count]
+    radius = food.profile.grain_radius
+    spots = choose_spots(spoon_spots(radius), len(top), rng)
+    tool = world.tool_pose()
+    grains = tuple(food.grains[i] for i in top)
+    orientations = []
+    for grain, spot in zip(grains, spots, strict=True):
+        orientations.append(pb.getBasePositionAndOrientation(grain, physicsClientId=world.client)[1])
+        where = tool[:3, :3] @ spot + tool[:3, 3]
+        pb.resetBasePositionAndOrientation(grain, where.tolist(), [0, 0, 0, 1], physicsClientId=world.client)
+        pb.resetBaseVelocity(grain, [0, 0, 0], [0, 0, 0], physicsClientId=world.client)
+        pb.changeDynamics(
+            grain, -1, activationState=pb.ACTIVATION_STATE_WAKE_UP, physicsClientId=world.client
+        )
+    return GrainLoan(grains, positions[top].copy(), np.array(orientations).reshape(-1, 4))
+
+
+def put_back(world: SimWorld, loan: GrainLoan) -> None:
+    """Return lent grains to where they lay in the pile, asleep (engine thread). The pile slept while
+    they were away, so their places are still free."""
+    for grain, position, orientation in zip(loan.grains, loan.positions, loan.orientations, strict=True):
+        if grain not in world.food.grains:
+            continue
+        pb.resetBasePositionAndOrientation(
+            grain, position.tolist(), orientation.tolist(), physicsClientId=world.client
+        )
+        pb.resetBaseVelocity(grain, [0, 0, 0], [0, 0, 0], physicsClientId=world.client)
+        pb.changeDynamics(grain, -1, activationState=pb.ACTIVATION_STATE_SLEEP, physicsClientId=world.client)
+
+
+def scoop_point(poses: SpoonPoses, rng: np.random.Generator) -> FloatArray:
+    """Uniform in the scoop rectangle (the feeding paper's 6 cm x 3 cm), like the controller's policy."""
+    along, across = rng.uniform(-0.5, 0.5, size=2) * np.array(poses.scoop_rectangle)
+    c, s = math.cos(poses.scoop_yaw), math.sin(poses.scoop_yaw)
+    return np.asarray(poses.scoop_centre, dtype=float) + np.array(
+        [along * c - across * s, along * s + across * c, 0.0]
+    )
+
+
+def tipped(pose: FloatArray, pitch: float = _TIP_PITCH) -> FloatArray:
+    """``pose`` with the spoon rolled over its tip about its own y axis, keeping its heading."""
+    out = np.array(pose, dtype=float)
+    yaw = math.atan2(pose[1, 0], pose[0, 0])
+    out[:3, :3] = tool_rotation(yaw, pitch)
+    return out
+
+
+class SpoonCollector:
+    """Takes the samples of one food on one sim driver (cameras off; the collector switches the spoon
+    camera on for each image)."""
+
+    def __init__(self, driver: Driver, poses: SpoonPoses, plan: CollectionPlan, seed: int) -> None:
+        self.driver = driver
+        self.engine = engine_of(driver)
+        self.poses = poses
+        self.plan = plan
+        self.rng = np.random.default_rng(seed)
+        food = str(driver.extras.get("food", "rice"))
+        self.food = food
+        self.max_grains = plan.max_grains or FULL_SPOON_GRAINS.get(food, 20)
+        self.samples: list[SpoonSample] = []
+        self._where: Where | None = None  # which check pose the spoon is near
+
+    async def _grams(self) -> tuple[float, int]:
+        truth = self.driver.truth
+        if truth is None:
+            raise DriverError("the sim driver has no ground truth")
+        grams = truth.grams_on_spoon()
+        grain_grams = await self.engine.run(lambda world: world.food.grain_grams)
+        return grams, round(grams / grain_grams)
+
+    async def _take(self, kind: SampleKind, where: Where) -> SpoonSample:
+        frame = await capture_spoon(self.driver)
+        grams, grains = await self._grams()
+        sample = SpoonSample(kind, where, grams, grains, frame.rgb)
+        self.samples.append(sample)
+        return sample
+
+    async def _go(self, pose: FloatArray, duration: float) -> None:
+        await move_to_pose(self.driver, pose, duration)
+
+    async def _nudge(self, pose: FloatArray, hold_s: float) -> None:
+        """A jitter-sized move: command the IK solution at once and let the arm's rate limits take it
+        there (a few millimetres: well inside the 0.2 s that the joints' tracking takes to settle)."""
+        arm = self.driver.arm
+        arm.command_joints(solve_pose(arm.kinematics, pose, arm.joint_state().positions))
+        await hold(self.driver, hold_s)
+
+    async def _near(self, where: Where) -> None:
+        if self._where != where:
+            await self._go(self.poses.above_bowl if where == "above_bowl" else self.poses.mouth, 1.5)
+            self._where = where
+
+    async def calibration_image(self) -> NDArray[np.uint8]:
+        await self._go(self.poses.calibration, 1.5)
+        self._where = None
+        return (await capture_spoon(self.driver)).rgb
+
+    def _check_pose(self, where: Where) -> FloatArray:
+        base = self.poses.above_bowl if where == "above_bowl" else self.poses.mouth
+        return jittered(base, self.rng, self.plan.jitter_m, self.plan.jitter_rad)
+
+    async def placed(self, count: int, where: Where = "above_bowl") -> SpoonSample:
+        await self._near(where)
+        await self._nudge(self._check_pose(where), 0.2)
+        rng = self.rng
+        loan = await self.engine.run(lambda world: lift_onto_spoon(world, count, rng))
+        await hold(self.driver, self.plan.settle_s)
+        try:
+            return await self._take("placed", where)
+        finally:
+            await self.engine.run(lambda world: put_back(world, loan))
+
+    async def empty(self, where: Where) -> SpoonSample:
+        await self._near(where)
+        await self._nudge(self._check_pose(where), 0.3)
+        return await self._take("empty", where)
+
+    async def scooped(self, demo: ScoopDemo) -> tuple[SpoonSample, SpoonSample]:
+        """A real scoop checked above the bowl, then the spoon tipped out and checked again."""
+        await self._go(self.poses.above_bowl, 1.0)
+        await replay_demo(
+            self.driver, demo, scoop_point(self.poses, self.rng), slowdown=self.plan.scoop_slowdown
+        )
+        await self._go(self.poses.above_bowl, 1.0)
+        full = await self._take("scooped", "above_bowl")
+        await self._go(tipped(self.poses.above_bowl), 1.0)
+        await hold(self.driver, 0.5)
+        await self._go(self.poses.above_bowl, 1.0)
+        self._where = "above_bowl"
+        return full, await self._take("tipped", "above_bowl")
+
+    async def collect(self, progress: Callable[[str], None] | None = None) -> SpoonDataset:
+        started = time.perf_counter()
+        await self.driver.arm.enable()
+        calibration = await self.calibration_image()
+        demo = load_demo()
+        for i in range(self.plan.scoops):
+            full, _ = await self.scooped(demo)
+            if progress:
+                progress(f"{self.food}: scoop {i + 1}/{self.plan.scoops}: {full.grams:.2f} g")
+        plan = self.plan
+        placed: tuple[tuple[Where, int], ...] = (("above_bowl", plan.placed), ("mouth", plan.placed_at_mouth))
+        for where, count in placed:
+            for _ in range(count):
+                await self.placed(int(self.rng.integers(1, self.max_grains + 1)), where)
+            if progress:
+                progress(f"{self.food}: {count} placed, {where}")
+        empty: tuple[tuple[Where, int], ...] = (("above_bowl", plan.empty), ("mouth", plan.empty_at_mouth))
+        for where, count in empty:
+            for _ in range(count):
+                await self.empty(where)
+        return SpoonDataset(self.food, calibration, tuple(self.samples), time.perf_counter() - started)
