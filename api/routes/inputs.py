@@ -1,0 +1,63 @@
+"""Inputs that arrive over HTTP: a transcript from a phone's recogniser, presses of a switch.
+
+They go through the same adapters as the offline recogniser and the evdev switch (feedd.inputs), so
+the parser, the guards and the provenance (source speech / switch) are the same whichever way they come.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from fastapi import APIRouter
+from pydantic import BaseModel, ConfigDict, Field
+
+from api.context import Context, Operator
+from api.errors import error_responses
+from feedd.errors import CommandRefused
+
+router = APIRouter(tags=["inputs"], responses=error_responses(401, 403, 409, 422))
+
+
+class TranscriptBody(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    text: str = Field(min_length=1, max_length=500, description="What the person said, as text.")
+
+
+class SwitchBody(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    switch: Literal["main", "choose", "deliver"] = Field("main", description="Which switch.")
+
+
+@router.post(
+    "/speech/transcript",
+    summary="A spoken command as text (e.g. from a phone's recogniser)",
+    description="Parsed like recognised speech. Not understood or unclear: 200 with understood=false "
+    "and the reason (nothing moves); understood: the command's result (taken or refused).",
+)
+async def post_transcript(body: TranscriptBody, ctx: Context, _role: Operator) -> dict[str, Any]:
+    speech = ctx.daemon.speech
+    if speech is None:
+        raise CommandRefused(
+            "speech input is turned off ([inputs.speech] enabled = false)", code="not_available"
+        )
+    outcome = await speech.submit_transcript(body.text, origin="api")
+    return outcome.as_dict()
+
+
+@router.post(
+    "/switch/{action}",
+    summary="Press or release an assistive switch",
+    description="Single switch: a short press is go, a long press cancel, a press while moving pauses "
+    "(durations in [inputs.switch]). Send press then release with the real timing.",
+)
+async def post_switch(
+    action: Literal["press", "release"], ctx: Context, _role: Operator, body: SwitchBody | None = None
+) -> dict[str, Any]:
+    switch = ctx.daemon.switch
+    if switch is None:
+        raise CommandRefused(
+            "switch input is turned off ([inputs.switch] enabled = false)", code="not_available"
+        )
+    name = body.switch if body is not None else "main"
+    outcome = await (switch.press(name) if action == "press" else switch.release(name))
+    return outcome.as_dict()

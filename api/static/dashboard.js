@@ -1,0 +1,609 @@
+// The caregiver dashboard: plain JavaScript, no build step, nothing loaded from elsewhere.
+// Everything it shows comes from the daemon: a snapshot and the event stream over the WebSocket,
+// and REST for commands, settings, profiles and the meal log.
+"use strict";
+
+(() => {
+  const API = "/api/v1";
+  const $ = (id) => document.getElementById(id);
+  const SVG_NS = "http://www.w3.org/2000/svg";
+
+  const params = new URLSearchParams(location.search);
+  let token = params.get("token") || localStorage.getItem("feedd-token") || "";
+  let status = null;
+  let settings = null;
+  let settingsSchema = null;
+  let mealId = null; // the meal the chart shows
+  let mealIsCurrent = false;
+  let bites = [];
+  let ws = null;
+  let retryMs = 500;
+  let statusTimer = null;
+  let scanTimer = null;
+  let scanIndex = -1;
+  let settingsDirty = false;
+
+  // ---------------------------------------------------------------- talking to the daemon
+
+  function authHeaders(json) {
+    const h = {};
+    if (token) h.Authorization = "Bearer " + token;
+    if (json) h["Content-Type"] = "application/json";
+    return h;
+  }
+
+  async function api(method, path, body) {
+    const init = { method, headers: authHeaders(body !== undefined) };
+    if (body !== undefined) init.body = JSON.stringify(body);
+    const response = await fetch(API + path, init);
+    if (response.status === 401) askForToken();
+    const data = response.status === 204 ? null : await response.json().catch(() => null);
+    if (!response.ok) {
+      const err = new Error((data && data.message) || response.statusText);
+      err.status = response.status;
+      err.body = data;
+      throw err;
+    }
+    return data;
+  }
+
+  function withToken(url) {
+    return token ? url + (url.includes("?") ? "&" : "?") + "token=" + encodeURIComponent(token) : url;
+  }
+
+  function askForToken() {
+    $("token-box").hidden = false;
+    $("token-input").focus();
+  }
+
+  $("token-form").addEventListener("submit", (e) => {
+    e.preventDefault();
+    token = $("token-input").value.trim();
+    localStorage.setItem("feedd-token", token);
+    $("token-box").hidden = true;
+    if (ws) ws.close();
+    else connect();
+  });
+
+  // ---------------------------------------------------------------- commands
+
+  async function send(command) {
+    say("");
+    try {
+      const result = await api("POST", "/commands/" + command);
+      say(words(command) + ": done", true);
+      if (result && result.state_after) applyState({ state: result.state_after });
+      scheduleStatus();
+    } catch (err) {
+      say(words(command) + " was not taken: " + err.message);
+    }
+  }
+
+  function words(command) {
+    const names = {
+      go: "Go", pause: "Pause", resume: "Resume", cancel: "Cancel", estop: "E-stop", reset: "Reset",
+      start_meal: "Start meal", end_meal: "End meal", skip: "Skip", rescoop: "Scoop again",
+    };
+    return names[command] || command;
+  }
+
+  function say(text, ok) {
+    const el = $("message");
+    el.textContent = text;
+    el.classList.toggle("ok", Boolean(ok));
+  }
+
+  function commandOf(button) {
+    if (button.id === "btn-pause" && status && status.state === "paused") return "resume";
+    return button.dataset.command;
+  }
+
+  document.querySelectorAll("button[data-command]").forEach((button) => {
+    button.addEventListener("click", () => send(commandOf(button)));
+  });
+  $("banner-reset").addEventListener("click", () => send("reset"));
+
+  // Shortcuts for a keyboard (or a switch interface that types keys). Escape stops the robot from anywhere.
+  document.addEventListener("keydown", (e) => {
+    if (e.key === "Escape") {
+      e.preventDefault();
+      send("estop");
+      return;
+    }
+    const typing = ["INPUT", "SELECT", "TEXTAREA"].includes(document.activeElement.tagName);
+    if (typing || e.ctrlKey || e.metaKey || e.altKey) return;
+    const key = e.key.toLowerCase();
+    if (key === "g") send("go");
+    else if (key === "p") send(status && status.state === "paused" ? "resume" : "pause");
+    else if (key === "c") send("cancel");
+  });
+
+  // ---------------------------------------------------------------- single-switch scanning
+
+  const scanButtons = () => Array.from(document.querySelectorAll("#primary-controls .btn"));
+
+  function scanStep() {
+    const buttons = scanButtons();
+    buttons.forEach((b) => b.classList.remove("scan-lit"));
+    scanIndex = (scanIndex + 1) % buttons.length;
+    buttons[scanIndex].classList.add("scan-lit");
+    buttons[scanIndex].focus(); // the switch's Space or Enter presses the focused button
+  }
+
+  function setScanning() {
+    clearInterval(scanTimer);
+    scanButtons().forEach((b) => b.classList.remove("scan-lit"));
+    if (!$("scan-on").checked) return;
+    const seconds = Math.min(10, Math.max(0.5, Number($("scan-seconds").value) || 2));
+    scanIndex = -1;
+    scanStep();
+    scanTimer = setInterval(scanStep, seconds * 1000);
+  }
+
+  $("scan-on").addEventListener("change", setScanning);
+  $("scan-seconds").addEventListener("change", setScanning);
+
+  // ---------------------------------------------------------------- status
+
+  function capital(text) {
+    return text ? text.charAt(0).toUpperCase() + text.slice(1) : "";
+  }
+
+  function applyState(data) {
+    status = Object.assign({}, status || {}, data);
+    renderStatus();
+  }
+
+  function renderStatus() {
+    if (!status) return;
+    $("state-words").textContent = capital(status.description || status.state);
+    $("state-words").dataset.state = status.state;
+    $("waiting-for").textContent = capital(status.waiting_for) || "Nothing: it is working";
+    const meal = status.meal;
+    $("meal-line").textContent = meal
+      ? `Meal of ${meal.food || "food"}: bite ${meal.bite_index}, ${meal.bites_taken} taken` +
+        ` · autonomy ${status.autonomy}` + (status.profile ? ` · profile ${status.profile}` : "")
+      : `No meal open · autonomy ${status.autonomy}` + (status.profile ? ` · profile ${status.profile}` : "");
+    $("btn-pause").firstChild.textContent = status.state === "paused" ? "Resume " : "Pause ";
+    if (status.mouth) {
+      $("mouth-line").textContent =
+        `mouth seen ${Number(status.mouth.age_s).toFixed(1)} s ago (${status.mouth.method || "?"})`;
+    }
+    renderBanner();
+    renderLock();
+  }
+
+  function renderBanner() {
+    const banner = $("banner");
+    banner.classList.remove("fault", "offline");
+    if (!ws || ws.readyState !== WebSocket.OPEN) {
+      banner.hidden = false;
+      banner.classList.add("offline");
+      $("banner-title").textContent = "No contact with the robot";
+      $("banner-text").textContent = "Reconnecting by itself… If the arm is moving, use its own stop button.";
+      $("banner-reset").hidden = true;
+      return;
+    }
+    $("banner-reset").hidden = false;
+    if (status && status.state === "estopped") {
+      banner.hidden = false;
+      $("banner-title").textContent = "EMERGENCY STOP: the arm is stopped";
+      $("banner-text").textContent = "Check the person and the arm, then press Reset. " +
+        "After a reset, Go first brings the spoon back home.";
+    } else if (status && status.state === "fault") {
+      banner.hidden = false;
+      banner.classList.add("fault");
+      $("banner-title").textContent = "Stopped by a fault";
+      $("banner-text").textContent = (status.fault || "The robot stopped itself.") +
+        " Check the person and the arm, then press Reset.";
+    } else {
+      banner.hidden = true;
+    }
+  }
+
+  async function refreshStatus() {
+    try {
+      const fresh = await api("GET", "/status");
+      status = fresh;
+      renderStatus();
+      if (fresh.meal && fresh.meal.meal_id !== mealId) await loadMeal(fresh.meal.meal_id, true);
+    } catch (err) {
+      if (err.status !== 401) console.warn("status", err);
+    }
+  }
+
+  function scheduleStatus() {
+    clearTimeout(statusTimer);
+    statusTimer = setTimeout(refreshStatus, 150);
+  }
+
+  // ---------------------------------------------------------------- cameras
+
+  function startStreams() {
+    const stamp = Date.now(); // a new URL, so the browser opens a new stream after a reconnect
+    $("scene-img").src = withToken(`${API}/cameras/scene/stream?overlay=true&t=${stamp}`);
+    $("spoon-img").src = withToken(`${API}/cameras/spoon/stream?overlay=true&t=${stamp}`);
+  }
+
+  function onPerception(data) {
+    if (data.sensor === "spoon") {
+      const verdict = data.empty ? "empty" : data.enough ? "enough food" : "too little food";
+      const fill = data.fill_ratio == null ? "" : `${Math.round(100 * data.fill_ratio)} % full, `;
+      $("spoon-line").textContent = `${fill}about ${Number(data.estimated_grams).toFixed(1)} g: ${verdict}`;
+    } else if (data.sensor === "scene" && !data.found) {
+      $("mouth-line").textContent = "no face in view";
+    }
+  }
+
+  // ---------------------------------------------------------------- bite chart and history
+
+  function svg(name, attrs, parent) {
+    const el = document.createElementNS(SVG_NS, name);
+    Object.entries(attrs).forEach(([k, v]) => el.setAttribute(k, v));
+    if (parent) parent.appendChild(el);
+    return el;
+  }
+
+  function drawChart() {
+    const chart = $("bite-chart");
+    Array.from(chart.children).forEach((c) => { if (c.tagName !== "title") c.remove(); });
+    const W = 600, H = 220, left = 42, right = 10, top = 12, bottom = 30;
+    const grams = bites.map((b) => Number(b.estimated_grams) || 0);
+    const maxG = Math.max(6, ...grams) * 1.15;
+    const plotW = W - left - right, plotH = H - top - bottom;
+    const y = (g) => top + plotH - (g / maxG) * plotH;
+    for (let g = 0; g <= maxG; g += maxG > 20 ? 5 : 2) {
+      svg("line", { class: "grid", x1: left, x2: W - right, y1: y(g), y2: y(g) }, chart);
+      svg("text", { x: left - 6, y: y(g) + 4, "text-anchor": "end" }, chart).textContent = String(g);
+    }
+    svg("line", { class: "axis", x1: left, x2: left, y1: top, y2: top + plotH }, chart);
+    svg("line", { class: "axis", x1: left, x2: W - right, y1: top + plotH, y2: top + plotH }, chart);
+    svg("text", { x: 4, y: top + 10 }, chart).textContent = "g";
+    const n = Math.max(bites.length, 1);
+    const slot = plotW / Math.max(n, 8);
+    const barW = Math.min(40, slot * 0.7);
+    bites.forEach((bite, i) => {
+      const taken = bite.result === "taken";
+      const g = taken ? Number(bite.estimated_grams) || 0 : 0;
+      const x = left + slot * i + (slot - barW) / 2;
+      const h = taken ? Math.max(2, top + plotH - y(g)) : 4;
+      const bar = svg("rect", {
+        class: "bite-bar " + (taken ? "taken" : "missed"), x, y: top + plotH - h, width: barW, height: h,
+        "data-bite": bite.bite_index,
+      }, chart);
+      const rescoops = Number(bite.rescoops) || 0;
+      svg("title", {}, bar).textContent =
+        `Bite ${bite.bite_index}: ${taken ? g.toFixed(1) + " g" : bite.result}, ${rescoops} re-scoop(s)`;
+      for (let r = 0; r < rescoops; r++) {
+        svg("circle", { class: "rescoop-dot", cx: x + barW / 2, cy: top + plotH - h - 7 - r * 10, r: 4 }, chart);
+      }
+      svg("text", { x: x + barW / 2, y: H - 10, "text-anchor": "middle" }, chart).textContent =
+        String(bite.bite_index);
+    });
+    const taken = bites.filter((b) => b.result === "taken");
+    const total = taken.reduce((s, b) => s + (Number(b.estimated_grams) || 0), 0);
+    const rescoops = bites.reduce((s, b) => s + (Number(b.rescoops) || 0), 0);
+    $("bites-title").textContent = mealIsCurrent ? "This meal" : mealId ? "Last meal" : "This meal";
+    $("bite-summary").textContent = bites.length
+      ? `${taken.length} of ${bites.length} bites taken, about ${total.toFixed(1)} g, ${rescoops} re-scoop(s)`
+      : "No bites yet.";
+  }
+
+  async function loadMeal(id, current) {
+    mealId = id;
+    mealIsCurrent = current;
+    try {
+      const meal = await api("GET", "/meals/" + encodeURIComponent(id));
+      if (mealId === id) bites = meal.bites || [];
+    } catch (err) {
+      bites = []; // a meal that just started may not be in the log yet
+    }
+    drawChart();
+  }
+
+  async function loadHistory() {
+    try {
+      const page = await api("GET", "/meals?limit=8");
+      const body = $("history-body");
+      body.replaceChildren();
+      page.items.forEach((m) => {
+        const tr = document.createElement("tr");
+        const started = new Date(m.started_at * 1000).toLocaleString();
+        const ended = m.status === "open" ? "still open" : m.status === "interrupted" ? "interrupted" :
+          (m.end_reason || "ended");
+        [started, m.food || "", String(m.bites_taken), Number(m.grams_estimated).toFixed(1),
+          String(m.rescoops), ended].forEach((text) => {
+          const td = document.createElement("td");
+          td.textContent = text;
+          tr.appendChild(td);
+        });
+        body.appendChild(tr);
+      });
+      if (!mealId && page.items.length) await loadMeal(page.items[0].id, page.items[0].status === "open");
+    } catch (err) {
+      if (err.status !== 401) console.warn("history", err);
+    }
+  }
+
+  let historyTimer = null;
+  function scheduleHistory() {
+    clearTimeout(historyTimer);
+    historyTimer = setTimeout(loadHistory, 500); // the log writes on its own thread; give it a moment
+  }
+
+  function onBite(data) {
+    if (data.meal_id !== mealId) {
+      mealId = data.meal_id;
+      mealIsCurrent = true;
+      bites = [];
+    }
+    bites = bites.filter((b) => b.bite_index !== data.bite_index).concat([data]);
+    drawChart();
+  }
+
+  function onMeal(data) {
+    if (data.action === "started") {
+      mealId = data.meal_id;
+      mealIsCurrent = true;
+      bites = [];
+      drawChart();
+    } else if (data.action === "ended") {
+      mealIsCurrent = false;
+      drawChart();
+    }
+    scheduleHistory();
+  }
+
+  // ---------------------------------------------------------------- settings and profiles
+
+  const LABELS = {
+    autonomy: "Autonomy", auto_continue_s: "Auto-continue after (s)", max_rescoops: "Re-scoops at most",
+    spoon_threshold: "Spoon threshold (correlation)", distance_to_mouth_m: "Distance to the mouth (m)",
+    stand_off_m: "Stand-off in front of the face (m)", speed_far_mps: "Speed away from the face (m/s)",
+    speed_near_mps: "Speed at the face (m/s)", near_face_m: "Slow down within (m)",
+    scoop_policy: "Where to scoop", scoop_speed_factor: "Scoop replay speed (× demo)",
+    bite_timeout_s: "Bite timeout (s)",
+  };
+
+  function resolve(schema, node) {
+    if (node && node.$ref) return resolve(schema, schema.components.schemas[node.$ref.split("/").pop()]);
+    if (node && node.allOf && node.allOf.length === 1) return resolve(schema, node.allOf[0]);
+    return node;
+  }
+
+  async function loadSettingsSchema() {
+    const openapi = await fetch("/openapi.json").then((r) => r.json());
+    const model = openapi.components.schemas.MealSettings;
+    settingsSchema = Object.entries(model.properties).map(([name, prop]) => [name, resolve(openapi, prop)]);
+    buildSettingsForm();
+  }
+
+  function buildSettingsForm() {
+    const fields = $("settings-fields");
+    fields.replaceChildren();
+    settingsSchema.forEach(([name, prop]) => {
+      const row = document.createElement("div");
+      row.className = "setting";
+      const label = document.createElement("label");
+      label.htmlFor = "set-" + name;
+      label.textContent = LABELS[name] || prop.title || name;
+      let input;
+      if (prop.enum) {
+        input = document.createElement("select");
+        prop.enum.forEach((v) => {
+          const o = document.createElement("option");
+          o.value = v;
+          o.textContent = v;
+          input.appendChild(o);
+        });
+      } else {
+        input = document.createElement("input");
+        input.type = "number";
+        if (prop.minimum !== undefined) input.min = prop.minimum;
+        if (prop.exclusiveMinimum !== undefined) input.min = prop.exclusiveMinimum;
+        if (prop.maximum !== undefined) input.max = prop.maximum;
+        input.step = prop.type === "integer" ? "1" : "any";
+      }
+      input.id = "set-" + name;
+      input.name = name;
+      input.dataset.kind = prop.enum ? "enum" : prop.type;
+      input.addEventListener("input", () => { settingsDirty = true; });
+      const help = document.createElement("p");
+      help.className = "help";
+      help.textContent = prop.description || "";
+      const error = document.createElement("p");
+      error.className = "error";
+      error.id = "err-" + name;
+      row.append(label, input, help, error);
+      fields.appendChild(row);
+    });
+    fillSettings();
+  }
+
+  function fillSettings() {
+    if (!settings || !settingsSchema || settingsDirty) return;
+    settingsSchema.forEach(([name]) => {
+      const input = $("set-" + name);
+      if (input && settings[name] !== undefined) input.value = settings[name];
+    });
+  }
+
+  function formChanges() {
+    const changes = {};
+    settingsSchema.forEach(([name]) => {
+      const input = $("set-" + name);
+      const raw = input.value;
+      let value = raw;
+      if (input.dataset.kind === "integer") value = parseInt(raw, 10);
+      else if (input.dataset.kind === "number") value = parseFloat(raw);
+      if (settings && settings[name] !== value && raw !== "") changes[name] = value;
+    });
+    return changes;
+  }
+
+  function showSettingsErrors(err) {
+    document.querySelectorAll(".setting .error").forEach((e) => { e.textContent = ""; });
+    const details = (err.body && err.body.details) || [];
+    details.forEach((d) => {
+      const el = $("err-" + d.loc[0]);
+      if (el) el.textContent = d.message;
+    });
+    $("settings-message").textContent = err.message;
+  }
+
+  $("settings-form").addEventListener("submit", async (e) => {
+    e.preventDefault();
+    try {
+      const answer = await api("PATCH", "/settings", formChanges());
+      settings = answer.settings;
+      settingsDirty = false;
+      fillSettings();
+      document.querySelectorAll(".setting .error").forEach((el) => { el.textContent = ""; });
+      $("settings-message").textContent = "Settings applied" + (answer.profile ? ` and saved to ${answer.profile}` : "");
+    } catch (err) {
+      showSettingsErrors(err);
+    }
+  });
+
+  function renderLock() {
+    const locked = Boolean(status && (status.busy || status.moving));
+    $("settings-fields").disabled = locked;
+    $("settings-apply").disabled = locked;
+    $("profile-switch").disabled = locked;
+    $("settings-lock").hidden = !locked;
+  }
+
+  async function loadProfiles() {
+    try {
+      const answer = await api("GET", "/profiles");
+      const select = $("profile-select");
+      select.replaceChildren();
+      const none = document.createElement("option");
+      none.value = "";
+      none.textContent = answer.items.length ? "(choose a profile)" : "(no profiles yet)";
+      select.appendChild(none);
+      answer.items.forEach((p) => {
+        const o = document.createElement("option");
+        o.value = p.name;
+        o.textContent = p.name + (p.active ? " (active)" : "");
+        o.selected = p.active;
+        select.appendChild(o);
+      });
+    } catch (err) {
+      if (err.status !== 401) console.warn("profiles", err);
+    }
+  }
+
+  $("profile-switch").addEventListener("click", async () => {
+    const name = $("profile-select").value;
+    if (!name) return;
+    try {
+      const answer = await api("POST", `/profiles/${encodeURIComponent(name)}/activate`);
+      settings = answer.settings;
+      settingsDirty = false;
+      fillSettings();
+      $("settings-message").textContent = `Profile ${name} in force`;
+      loadProfiles();
+      scheduleStatus();
+    } catch (err) {
+      $("settings-message").textContent = err.message;
+    }
+  });
+
+  $("profile-save").addEventListener("click", async () => {
+    const name = $("profile-name").value.trim();
+    if (!name) { $("profile-name").focus(); return; }
+    try {
+      await api("PUT", `/profiles/${encodeURIComponent(name)}`, { settings: formChanges() });
+      $("settings-message").textContent = `Saved as ${name}`;
+      loadProfiles();
+    } catch (err) {
+      showSettingsErrors(err);
+    }
+  });
+
+  $("profile-delete").addEventListener("click", async () => {
+    const name = $("profile-select").value;
+    if (!name || !window.confirm(`Delete the profile ${name}?`)) return;
+    try {
+      await api("DELETE", `/profiles/${encodeURIComponent(name)}`);
+      $("settings-message").textContent = `Deleted ${name}`;
+      loadProfiles();
+      scheduleStatus();
+    } catch (err) {
+      $("settings-message").textContent = err.message;
+    }
+  });
+
+  // ---------------------------------------------------------------- the event stream
+
+  function onSnapshot(frame) {
+    status = frame.status;
+    settings = frame.settings;
+    renderStatus();
+    fillSettings();
+    const spoon = frame.last && frame.last.perception;
+    if (spoon && spoon.data.sensor === "spoon") onPerception(spoon.data);
+    if (status.meal) loadMeal(status.meal.meal_id, true);
+    loadHistory();
+    loadProfiles();
+  }
+
+  function onEvent(event) {
+    const data = event.data || {};
+    switch (event.kind) {
+      case "state":
+        applyState({
+          state: data.state, description: data.description, moving: data.moving,
+          // a state event says "moving"; the status that follows says "busy" (the spoon check too)
+          busy: data.busy !== undefined ? data.busy : data.moving,
+          waiting_for: data.waiting_for, pending: data.pending,
+        });
+        scheduleStatus();
+        break;
+      case "bite": onBite(data); scheduleStatus(); scheduleHistory(); break;
+      case "meal": onMeal(data); scheduleStatus(); break;
+      case "perception": onPerception(data); break;
+      case "settings": settings = data.settings; fillSettings(); scheduleStatus(); break;
+      case "fault": scheduleStatus(); break;
+      default: break;
+    }
+  }
+
+  function setConnection(up, text) {
+    const el = $("connection");
+    el.textContent = text;
+    el.classList.toggle("up", up);
+    el.classList.toggle("down", !up);
+  }
+
+  function connect() {
+    const scheme = location.protocol === "https:" ? "wss:" : "ws:";
+    const socket = new WebSocket(withToken(`${scheme}//${location.host}${API}/ws`));
+    ws = socket;
+    socket.addEventListener("open", () => {
+      retryMs = 500;
+      setConnection(true, "connected");
+      startStreams();
+    });
+    socket.addEventListener("message", (msg) => {
+      const frame = JSON.parse(msg.data);
+      if (frame.type === "snapshot") onSnapshot(frame);
+      else if (frame.type === "event") onEvent(frame);
+      else if (frame.type === "error" && (frame.code === "unauthorized" || frame.code === "forbidden")) askForToken();
+    });
+    socket.addEventListener("close", () => {
+      if (ws !== socket) return;
+      ws = null;
+      setConnection(false, "reconnecting…");
+      renderBanner();
+      setTimeout(connect, retryMs);
+      retryMs = Math.min(5000, retryMs * 2);
+    });
+  }
+
+  drawChart();
+  loadSettingsSchema().catch((err) => console.warn("settings schema", err));
+  connect();
+  renderBanner();
+})();
