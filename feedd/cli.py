@@ -102,10 +102,13 @@ async def run_demo(config: Config, bites: int, *, sim_timeout_per_bite: float = 
         sim_elapsed = clock.now() - sim0
     finally:
         sub.close()
+        ticks = list(controller.tick_seconds)
         await daemon.stop()
     wall = time.perf_counter() - wall0
     meal = daemon.store.get_meal(meal_id) if meal_id else None
-    return _summary(config, bite_events, scoop_events, faults, sim_elapsed, wall, meal, daemon.store.path)
+    summary = _summary(config, bite_events, scoop_events, faults, sim_elapsed, wall, meal, daemon.store.path)
+    summary["control_tick_median_ms"] = round(1e3 * statistics.median(ticks), 3) if ticks else None
+    return summary
 
 
 def _waits_for_go(state: State, meal_open: bool, config: Config) -> bool:
@@ -215,6 +218,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
     config = _with(config, "driver", realtime=bool(args.realtime), seed=args.seed, settings=settings)
     if args.autonomy:
         config = _with(config, "meal", autonomy=args.autonomy)
+    # The demo is its own person: it listens on no network input (a running daemon may hold the ports).
+    inputs = config.model_dump(mode="json")["inputs"]
+    inputs["udp"]["enabled"] = False
+    inputs["lsl"]["enabled"] = False
+    config = _with(config, "inputs", **inputs)
     summary = asyncio.run(run_demo(config, args.bites))
     if args.json:
         print(json.dumps(summary, indent=2))
@@ -227,26 +235,28 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 async def serve(config: Config) -> None:
+    from api.server import check_bind, serve_api
     from feedd.daemon import Daemon
 
+    check_bind(config.api)  # refuse an open bind without tokens before anything starts
+    sys.setswitchinterval(0.001)  # the sim thread holds the GIL per PyBullet call; keep the loop prompt
     daemon = Daemon(config)
     await daemon.start()
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
-    server_task = None
     try:
-        from api.server import serve_api  # the API joins the daemon when it is installed
-
-        server_task = asyncio.create_task(serve_api(daemon, config, stop))
-    except ImportError:
-        log.warning("the API is not installed: running the daemon without it")
-    print(f"feedd running (driver {config.driver.name}); Ctrl-C stops it", file=sys.stderr, flush=True)
-    await stop.wait()
-    if server_task is not None:
-        await server_task
-    await daemon.stop()
+        server = asyncio.create_task(serve_api(daemon, config, stop))
+        print(
+            f"feedd running: dashboard on http://{config.api.host}:{config.api.port}/ (Ctrl-C stops it)",
+            file=sys.stderr,
+            flush=True,
+        )
+        await stop.wait()
+        await server
+    finally:
+        await daemon.stop()
 
 
 def cmd_run(args: argparse.Namespace) -> int:

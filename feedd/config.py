@@ -24,6 +24,7 @@ from feedd.inputs.settings import InputsConfig
 DEFAULT_CONFIG_PATH = Path(__file__).resolve().parent.parent / "config" / "default.toml"
 
 Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]  # x, y, z, w
 
 
 class Strict(BaseModel):
@@ -83,11 +84,12 @@ class MealSettings(Strict):
         description="Re-scoops while the spoon check says the scoop is short, before delivering anyway.",
     )
     spoon_threshold: float = Field(
-        0.5,
+        0.939,
         ge=0.05,
         le=0.99,
-        description="Histogram correlation below which the scoop counts as enough food "
-        "(the feeding paper: 0.5).",
+        description="Histogram correlation below which the scoop counts as enough food. The paper's 0.5 "
+        "needs 63 % of the spoon covered, which no scoop reaches on this spoon camera; 0.939 is where "
+        "the fitted regression gives 4.0 g (the paper: 3.2 g a bite without feedback, 4.8 g with).",
     )
     distance_to_mouth_m: float = Field(
         0.02, ge=0.01, le=0.10, description="Where the spoon stops in front of the mouth, m (ADA 1-10 cm)."
@@ -160,35 +162,67 @@ class SafetyConfig(Strict):
 
 
 class PosesConfig(Strict):
-    """Taught positions in the base frame (Obi's Teach button): where things are on this table."""
+    """Taught positions in the base frame (Obi's Teach button): where things are on this table.
+
+    The defaults are the sim's table (``python -m sim.world`` prints them); a real table is taught anew.
+    """
 
     home_joints: tuple[float, ...] = Field(
-        (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785),
-        description="Resting joint angles, rad: spoon level and clear.",
+        (0.06064, -0.63548, 0.07653, -2.6588, 0.05051, 2.02421, 0.88553),
+        description="Resting joint angles, rad: spoon level above the table, clear of bowl and person.",
     )
     bowl_scoop_center: Vec3 = Field(
-        (0.45, -0.20, 0.03), description="Centre of the scoop area on the food, m."
+        (0.45, -0.20, 0.01636), description="Centre of the scoop area on the food surface, m."
     )
     scoop_rectangle_m: tuple[float, float] = Field(
-        (0.06, 0.03), description="Scoop area, x by y, m (the feeding paper: 6 cm x 3 cm)."
+        (0.06, 0.03), description="Scoop area, long side by short side, m (the feeding paper: 6 cm x 3 cm)."
+    )
+    scoop_rectangle_yaw_rad: float = Field(
+        -1.5708,
+        description="Direction of the scoop area's long side from base x, rad: along the scoop's drag.",
     )
     above_bowl: Vec3 = Field((0.45, -0.20, 0.15), description="Spoon position above the bowl, m.")
+    above_bowl_quaternion: Quat = Field(
+        (0.0, 0.0, -0.70711, 0.70711),
+        description="Spoon orientation above the bowl: level, at the scoop's yaw.",
+    )
     spoon_calibration: Vec3 = Field(
-        (0.40, 0.10, 0.15),
+        (0.35, 0.30, 0.10),
         description="Spoon position over the light table for the empty-spoon calibration, m.",
     )
+    spoon_calibration_quaternion: Quat = Field(
+        (0.0, 0.0, 0.70711, 0.70711),
+        description="Level, pointing +y: the spoon camera then sees only the table behind the spoon.",
+    )
     delivery_fallback: Vec3 = Field(
-        (0.70, 0.10, 0.40),
-        description="Taught delivery point used when no face is seen at the start of a bite, m.",
+        (0.72, 0.10, 0.40),
+        description="Taught mouth position, used when no face is seen at the start of a bite, m.",
     )
 
 
 class SpoonVisionConfig(Strict):
-    grams_intercept: float = Field(9.0, description="Linear regression correlation -> grams: intercept, g.")
-    grams_slope: float = Field(-9.0, description="Linear regression correlation -> grams: slope, g per unit.")
-    empty_logit_intercept: float = Field(-12.0, description="Logistic 'spoon is empty' on the correlation.")
-    empty_logit_slope: float = Field(15.0, description="Logistic slope; empty when p > 0.5.")
-    check_frames: int = Field(3, ge=1, le=20, description="Spoon frames averaged for one check.")
+    """The spoon check, fitted on 432 rendered sim images (bench/fit_spoon.py prints the fit)."""
+
+    hist_bins: int = Field(
+        30,
+        ge=2,
+        le=180,
+        description="H-channel histogram bins. 30, not 180: the blue spoon's hue sits on a 180-bin edge, "
+        "and shading alone then moved the empty spoon's correlation from 1.0 down to 0.52.",
+    )
+    grams_intercept: float = Field(
+        55.274, description="Linear regression correlation -> grams: intercept, g."
+    )
+    grams_slope: float = Field(
+        -54.610, description="Linear regression correlation -> grams: slope, g per unit."
+    )
+    empty_logit_intercept: float = Field(
+        -542.094, description="Logistic 'spoon is empty' on the correlation."
+    )
+    empty_logit_slope: float = Field(
+        543.769, description="Logistic slope; empty when p > 0.5 (corr > 0.9969)."
+    )
+    check_frames: int = Field(3, ge=1, le=20, description="Spoon frames whose median decides one check.")
 
 
 class VisionConfig(Strict):

@@ -167,7 +167,7 @@ def dip_demo() -> ScoopDemo:
     """A short scoop: down into the food, along, and back up, spoon level."""
     times = np.linspace(0.0, 1.0, 21)
     x = np.linspace(-0.02, 0.02, 21)
-    z = 0.03 * np.abs(np.linspace(-1.0, 1.0, 21)) - 0.02
+    z = 0.03 * np.abs(np.linspace(-1.0, 1.0, 21)) - 0.008
     positions = np.stack([x, np.zeros_like(x), z], axis=1)
     quats = np.tile([0.0, 0.0, 0.0, 1.0], (21, 1))
     return ScoopDemo(times=times, positions=positions, quaternions=quats, rate_hz=20.0)

@@ -8,15 +8,17 @@ from pathlib import Path
 
 import pytest
 
-from feedd.config import DEFAULT_CONFIG_PATH, Autonomy, load_config
+from feedd.config import DEFAULT_CONFIG_PATH, Autonomy, Config, load_config
 from feedd.errors import ConfigError
 
 
 def test_default_file_loads_and_matches_model_defaults() -> None:
+    """The commented file and the models say the same (an installed wheel has only the models)."""
     config = load_config(DEFAULT_CONFIG_PATH, environ={})
+    defaults = Config()
+    for section in ("control", "meal", "safety", "poses", "vision", "store", "api", "inputs"):
+        assert getattr(config, section) == getattr(defaults, section), section
     assert config.meal.autonomy is Autonomy.BITE
-    assert config.meal.spoon_threshold == 0.5
-    assert config.meal.stand_off_m == 0.20
     assert config.driver.name == "pybullet"
 
 
@@ -59,7 +61,7 @@ def test_environment_overrides_nested_keys() -> None:
 
 
 def test_bad_environment_override_names_the_key() -> None:
-    with pytest.raises(ConfigError, match="meal.autonomy"):
+    with pytest.raises(ConfigError, match=r"meal\.autonomy"):
         load_config(DEFAULT_CONFIG_PATH, environ={"FEEDD_MEAL__AUTONOMY": "sometimes"})
 
 

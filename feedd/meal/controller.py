@@ -10,9 +10,11 @@ everything: it halts the driver first, then tells the machine.
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import logging
 import math
+import time
 import uuid
 from collections.abc import Awaitable, Callable, Coroutine
 from dataclasses import dataclass, field
@@ -43,9 +45,17 @@ from feedd.meal.timers import ClockTimers
 from feedd.motion.delivery import DeliveryGeometry, pose_in_front, tracking_goal
 from feedd.motion.limits import SpeedProfile, Workspace
 from feedd.motion.motion import GoalProvider, Motion, MotionParams, MotionResult, MotionStep, fixed_goal
+from feedd.motion.rotations import matrix_to_quat
 from feedd.motion.scoop import ScoopDemo, ScoopPointPolicy, ScoopReplay, choose_scoop_point, load_scoop_demo
 from feedd.vision.mouth import MouthEstimate, MouthFinder
-from feedd.vision.spoon import SpoonCalibration, SpoonCheck, SpoonCheckParams, calibrate_spoon, check_spoon
+from feedd.vision.spoon import (
+    SpoonCalibration,
+    SpoonCalibrationParams,
+    SpoonCheck,
+    SpoonCheckParams,
+    calibrate_spoon,
+    check_spoon,
+)
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -115,6 +125,7 @@ class MealController:
         self.estop_source = ""
         self.tick_count = 0
         self.tick_overruns = 0
+        self.tick_seconds: collections.deque[float] = collections.deque(maxlen=3600)  # wall s per tick
 
         self._fsm = _FsmModel()
         self._machine = AsyncMachine(
@@ -173,11 +184,16 @@ class MealController:
     async def _tick_loop(self) -> None:
         dt = 1.0 / self.config.control.tick_hz
         while self._running:
+            started = time.perf_counter()  # measures the tick's own cost, never drives timing
             try:
                 self._control_tick()
             except Exception as err:  # a bug in a motion must stop the arm, not the daemon
                 log.exception("control tick failed")
                 self._motion_finished(None, error=err)
+            spent = time.perf_counter() - started
+            self.tick_seconds.append(spent)
+            if spent > dt:
+                self.tick_overruns += 1
             self._poll_scene()
             if self.lockstep and self._holds:
                 await asyncio.gather(*list(self._holds), return_exceptions=True)
@@ -383,7 +399,8 @@ class MealController:
     def _bite_size(self, kind: CommandKind) -> tuple[bool, str, str]:
         if self.state in BUSY:
             return False, "the bite size changes between scoops, not during one", "robot_moving"
-        delta = -0.05 if kind is CommandKind.MORE else 0.05  # lower correlation = more food on the spoon
+        # Lower correlation = more food: 0.02 is about 1 g on the fitted regression.
+        delta = -0.02 if kind is CommandKind.MORE else 0.02
         threshold = float(np.clip(self.settings.spoon_threshold + delta, 0.05, 0.95))
         self.update_settings({"spoon_threshold": round(threshold, 3)})
         return True, "", "ok"
@@ -433,6 +450,7 @@ class MealController:
             "no_meal_open": lambda: self.meal is None,
             "meal_open": lambda: self.meal is not None,
             "meal_open_and_displaced": lambda: self.meal is not None and self.displaced,
+            "meal_open_and_uncalibrated": lambda: self.meal is not None and self.spoon_cal is None,
             "spoon_was_checked": lambda: self.meal is not None and self.meal.spoon_checked,
         }
         return table[name]
@@ -452,6 +470,9 @@ class MealController:
             return True
 
     def _entered(self, before: State, after: State, trigger: str, source: CommandSource | None) -> None:
+        if trigger == "start_meal":
+            self._open_meal()
+        self._bite_after_calibration = trigger == "go" and after is State.CALIBRATING
         if trigger == "end_meal" and after is State.IDLE:
             self._end_meal_record("ended")
         if after is State.PAUSED:
@@ -464,7 +485,8 @@ class MealController:
             self.meal.bite_result = {"cancel": "cancelled", "skip": "skipped", "end_meal": "cancelled"}[
                 trigger
             ]
-            self._ending_meal = trigger == "end_meal"
+            # Cancelling the start (nothing served yet) cancels the meal, like ending it.
+            self._ending_meal = trigger == "end_meal" or (trigger == "cancel" and before is State.CALIBRATING)
         if after is not before or trigger == "end_meal":
             self._publish_state(after, trigger, previous=before)
         self._start_step(after, trigger, source)
@@ -476,6 +498,7 @@ class MealController:
             previous=(previous or state).value,
             description=DESCRIPTIONS[state],
             moving=state in MOVING,
+            busy=state in BUSY,
             waiting_for=self.waiting_for(),
             trigger=trigger,
             meal_id=self.meal.meal_id if self.meal else None,
@@ -586,11 +609,9 @@ class MealController:
         est, _ = self.mouth_estimate()
         return est.position if est is not None else np.array(self.config.poses.delivery_fallback)
 
-    def _fixed(self, position: Any) -> GoalProvider:
-        return fixed_goal(position, LEVEL)
-
     def _home_goal(self) -> GoalProvider:
-        return self._fixed(self.kin.tool_pose(self.home_q)[:3, 3])
+        home = self.kin.tool_pose(self.home_q)
+        return fixed_goal(home[:3, 3], matrix_to_quat(home[:3, :3]))
 
     async def _go_checked(self, name: str, goal: GoalProvider, **kwargs: Any) -> MotionStep:
         step = await self._move(self._motion_to(name, goal, **kwargs))
@@ -602,28 +623,21 @@ class MealController:
     # ------------------------------------------------------------------ the steps of the feed flow
 
     async def _calibrate(self) -> None:
-        self.meal = MealRun(
-            meal_id=f"meal-{uuid.uuid4().hex[:12]}",
-            food=getattr(self, "_meal_food", self.config_food),
-            started=self.clock.now(),
-        )
-        self._ending_meal = False
-        self.bus.publish(
-            EventKind.MEAL,
-            action="started",
-            meal_id=self.meal.meal_id,
-            food=self.meal.food,
-            autonomy=self.settings.autonomy.value,
-            reason="",
-        )
         if self.displaced:
             await self._go_checked("home", self._home_goal())
             self.displaced = False
-        await self._go_checked("to_calibration", self._fixed(self.config.poses.spoon_calibration))
+        poses = self.config.poses
+        calibration = fixed_goal(poses.spoon_calibration, poses.spoon_calibration_quaternion)
+        await self._go_checked("to_calibration", calibration)
         self._set_camera("spoon", self.config.vision.spoon_rate_hz)
         frame = await self._fresh_frame("spoon", self.clock.now())
-        self.spoon_cal = await self._off_loop(calibrate_spoon, frame.rgb)
+        params = SpoonCalibrationParams(hist_bins=self.config.vision.spoon.hist_bins)
+        self.spoon_cal = await self._off_loop(calibrate_spoon, frame.rgb, params)
         self._set_camera("spoon", 0.0)
+        if self._bite_after_calibration:
+            self._bite_after_calibration = False
+            await self._next("calibrated_go", State.ACQUIRING)  # the person asked for a bite
+            return
         await self._go_checked("home", self._home_goal())
         await self._fire("calibrated")
 
@@ -638,14 +652,16 @@ class MealController:
             mode=self.settings.scoop_policy.value,
             size_x=poses.scoop_rectangle_m[0],
             size_y=poses.scoop_rectangle_m[1],
+            yaw=poses.scoop_rectangle_yaw_rad,
         )
         point = choose_scoop_point(poses.bowl_scoop_center, policy, self.rng)
         self._scoop_point = point
         replay = ScoopReplay(self.scoop_demo, point, self.settings.scoop_speed_factor)
-        await self._go_checked("above_bowl", self._fixed(poses.above_bowl))
+        above = fixed_goal(poses.above_bowl, poses.above_bowl_quaternion)
+        await self._go_checked("above_bowl", above)
         await self._go_checked("to_scoop", fixed_goal(*replay.start_pose()))
         await self._go_checked("scoop", replay.goal(), speed=replay.tracking_speed(self._speed_profile()))
-        await self._go_checked("lift", self._fixed(poses.above_bowl))
+        await self._go_checked("lift", above)
         await self._fire("scooped")
 
     def _begin_bite(self, meal: MealRun) -> None:
@@ -660,6 +676,7 @@ class MealController:
             self.probe.bite_started()
 
     _new_bite = True
+    _bite_after_calibration = False
     _scoop_point: FloatArray = np.zeros(3)
     _ending_meal = False
     _meal_food: str
@@ -764,9 +781,12 @@ class MealController:
         deadline = self.clock.now() + self.settings.bite_timeout_s
         result = "timeout"
         fields = self.probe.at_mouth_fields() if self.probe else {}
+        empty_in_a_row = 0
         while self.clock.now() < deadline:
             check = await self._spoon_check()
-            if check.empty:
+            # Two empty checks in a row: one frame with the spoon half out of view is not a bite.
+            empty_in_a_row = empty_in_a_row + 1 if check.empty else 0
+            if empty_in_a_row >= 2:
                 result = "taken"
                 break
         self._set_camera("spoon", 0.0)
@@ -826,6 +846,23 @@ class MealController:
             self._publish_state(State.IDLE, "end_meal")
             return
         await self._fire("retreated")
+
+    def _open_meal(self) -> None:
+        self.meal = MealRun(
+            meal_id=f"meal-{uuid.uuid4().hex[:12]}",
+            food=getattr(self, "_meal_food", self.config_food),
+            started=self.clock.now(),
+        )
+        self._ending_meal = False
+        self.spoon_cal = None  # each meal checks the empty spoon again (a new spoon, new light)
+        self.bus.publish(
+            EventKind.MEAL,
+            action="started",
+            meal_id=self.meal.meal_id,
+            food=self.meal.food,
+            autonomy=self.settings.autonomy.value,
+            reason="",
+        )
 
     def _require_meal(self) -> MealRun:
         if self.meal is None:

@@ -77,6 +77,7 @@ FEED_TRANSITIONS: list[Transition] = [
     # people's commands
     _t("start_meal", State.IDLE, State.CALIBRATING, "no_meal_open"),
     _t("go", State.IDLE, State.RETREATING, "meal_open_and_displaced"),
+    _t("go", State.IDLE, State.CALIBRATING, "meal_open_and_uncalibrated"),
     _t("go", State.IDLE, State.ACQUIRING, "meal_open"),
     *[_t("go", State.AWAITING_GO, step, f"pending_is_{step.value}") for step in GATED_STEPS],
     _t("go", State.WAITING_BITE, State.RETREATING),
@@ -104,6 +105,7 @@ FEED_TRANSITIONS: list[Transition] = [
     _t("reset", [State.ESTOPPED, State.FAULT], State.IDLE),
     # the controller's own triggers, fired when a step finishes
     _t("calibrated", State.CALIBRATING, State.IDLE),
+    _t("calibrated_go", State.CALIBRATING, State.ACQUIRING),  # a go found the spoon uncalibrated
     _t("scooped", State.ACQUIRING, State.VERIFYING),
     _t("scoop_ok", State.VERIFYING, State.TO_STANDOFF),
     _t("scoop_short", State.VERIFYING, State.ACQUIRING),
