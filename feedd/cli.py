@@ -142,6 +142,7 @@ def _summary(
 ) -> dict[str, Any]:
     taken = [b for b in bites if b["result"] == "taken"]
     errors = [b["mouth_error_m"] for b in taken if b.get("mouth_error_m") is not None]
+    tracking = [b["estimate_error_m"] for b in taken if b.get("estimate_error_m") is not None]
     true_g = [b["true_grams"] for b in taken if b.get("true_grams") is not None]
     est_g = [b["estimated_grams"] for b in taken if b.get("estimated_grams") is not None]
     path = sum(b.get("path_length_m", 0.0) for b in bites)
@@ -158,6 +159,9 @@ def _summary(
         "scoops": len(scoops),
         "mouth_error_mean_m": round(statistics.mean(errors), 4) if errors else None,
         "mouth_error_max_m": round(max(errors), 4) if errors else None,
+        "distance_to_mouth_setting_m": config.meal.distance_to_mouth_m,
+        "mouth_estimate_error_mean_m": round(statistics.mean(tracking), 4) if tracking else None,
+        "mouth_estimate_error_max_m": round(max(tracking), 4) if tracking else None,
         "spoon_path_m": round(path, 3),
         "grams_per_metre": round(sum(true_g) / path, 2) if path > 0 and true_g else None,
         "sim_time_s": round(sim_s, 2),
@@ -174,6 +178,7 @@ def _summary(
                 "estimated_grams": b.get("estimated_grams"),
                 "rescoops": b["rescoops"],
                 "mouth_error_m": b.get("mouth_error_m"),
+                "estimate_error_m": b.get("estimate_error_m"),
             }
             for b in bites
         ],
@@ -192,7 +197,13 @@ def _print_summary(summary: dict[str, Any]) -> None:
     )
     print(f"  re-scoops        {summary['rescoops']} ({summary['scoops']} scoops)")
     print(
-        f"  spoon to mouth   mean {cm(summary['mouth_error_mean_m'])}, max {cm(summary['mouth_error_max_m'])}"
+        f"  spoon to mouth   mean {cm(summary['mouth_error_mean_m'])}, "
+        f"max {cm(summary['mouth_error_max_m'])} "
+        f"(the setting stops it {cm(summary['distance_to_mouth_setting_m'])} short)"
+    )
+    print(
+        f"  mouth estimate   error mean {cm(summary['mouth_estimate_error_mean_m'])}, "
+        f"max {cm(summary['mouth_estimate_error_max_m'])}"
     )
     print(f"  spoon path       {summary['spoon_path_m']} m ({summary['grams_per_metre']} g/m)")
     print(

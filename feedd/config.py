@@ -181,6 +181,16 @@ class PosesConfig(Strict):
         -1.5708,
         description="Direction of the scoop area's long side from base x, rad: along the scoop's drag.",
     )
+    food_depth_m: float = Field(
+        0.005,
+        ge=0.0,
+        le=0.05,
+        description="How far the scoop may follow the food surface down as the bowl empties, m: rice "
+        "does not fill the holes scoops leave. 5 mm keeps the spoon off the sim bowl's floor.",
+    )
+    scoop_deeper_m: float = Field(
+        0.0025, ge=0.0, le=0.01, description="Each short scoop lowers the next scoop point by this much, m."
+    )
     above_bowl: Vec3 = Field((0.45, -0.20, 0.15), description="Spoon position above the bowl, m.")
     above_bowl_quaternion: Quat = Field(
         (0.0, 0.0, -0.70711, 0.70711),

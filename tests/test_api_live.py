@@ -11,7 +11,9 @@ import itertools
 import json
 import os
 import re
+import shutil
 import socket
+import subprocess
 import time
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
@@ -170,6 +172,23 @@ async def test_a_transcript_and_a_switch_press_over_http_reach_the_router(live: 
         command = released.json()["command"]
         assert command["command"] == "go" and command["source"] == "switch"
         assert live.daemon.controller.state.value == "idle"
+        garbage = await http.post("/api/v1/speech/audio", content=b"RIFF not a wav", headers=WAV)
+        assert garbage.status_code == 422 and garbage.json()["code"] == "bad_input"
+
+
+WAV = {"Content-Type": "audio/wav"}
+
+
+@pytest.mark.skipif(shutil.which("espeak-ng") is None, reason="espeak-ng (Debian package) is not installed")
+async def test_a_spoken_wav_over_http_is_recognised_into_a_command(live: Live, tmp_path: Path) -> None:
+    wav = tmp_path / "next.wav"
+    speak = ["espeak-ng", "-v", "en-us", "-w", str(wav), "robot next please"]
+    await asyncio.to_thread(subprocess.run, speak, check=True)
+    async with live.http() as http:
+        heard = await http.post("/api/v1/speech/audio", content=wav.read_bytes(), headers=WAV)
+    assert heard.status_code == 200, heard.text
+    assert heard.json()["understood"] is True, heard.json()
+    assert heard.json()["command"]["command"] == "go" and heard.json()["command"]["source"] == "speech"
 
 
 async def flood_telemetry(live: Live, count: int = 4000, size: int = 2000) -> None:

@@ -188,7 +188,10 @@ async def test_a_short_meal_in_the_sim(tmp_path: Path) -> None:
     taken = [b for b in summary["per_bite"] if b["result"] == "taken"]
     assert taken, summary
     for bite in taken:
-        assert bite["mouth_error_m"] < 0.035, bite
+        # the paper's figure to beat: tracking error under 3 cm; the spoon itself stops
+        # distance_to_mouth_m (2 cm) short of the mouth, so it is within about 5 cm of it
+        assert bite["estimate_error_m"] < 0.03, bite
+        assert bite["mouth_error_m"] < 0.05, bite
     assert summary["sim_time_s"] > 0
 
 

@@ -6,14 +6,20 @@ the parser, the guards and the provenance (source speech / switch) are the same 
 
 from __future__ import annotations
 
+import asyncio
+import tempfile
+import wave
+from pathlib import Path
 from typing import Any, Literal
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 from pydantic import BaseModel, ConfigDict, Field
 
 from api.context import Context, Operator
 from api.errors import error_responses
-from feedd.errors import CommandRefused
+from feedd.errors import BadInput, CommandRefused
+
+MAX_WAV_BYTES = 2 * 1024 * 1024  # 60 s of 16 kHz mono 16-bit; an utterance is a few seconds
 
 router = APIRouter(tags=["inputs"], responses=error_responses(401, 403, 409, 422))
 
@@ -41,6 +47,34 @@ async def post_transcript(body: TranscriptBody, ctx: Context, _role: Operator) -
             "speech input is turned off ([inputs.speech] enabled = false)", code="not_available"
         )
     outcome = await speech.submit_transcript(body.text, origin="api")
+    return outcome.as_dict()
+
+
+@router.post(
+    "/speech/audio",
+    summary="A spoken command as a WAV file, recognised offline (pocketsphinx)",
+    description="Body: the WAV file (any rate, mono or stereo), Content-Type audio/wav. Recognised with "
+    "the grammar of the current commands; the wake word applies. Answers as /speech/transcript.",
+    openapi_extra={
+        "requestBody": {"content": {"audio/wav": {"schema": {"type": "string", "format": "binary"}}}}
+    },
+)
+async def post_audio(request: Request, ctx: Context, _role: Operator) -> dict[str, Any]:
+    speech = ctx.daemon.speech
+    if speech is None:
+        raise CommandRefused(
+            "speech input is turned off ([inputs.speech] enabled = false)", code="not_available"
+        )
+    body = await request.body()
+    if not body or len(body) > MAX_WAV_BYTES:
+        raise BadInput(f"the body must be a WAV file of 1 to {MAX_WAV_BYTES} bytes, got {len(body)}")
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "utterance.wav"
+        await asyncio.to_thread(path.write_bytes, body)
+        try:
+            outcome = await speech.hear_wav(path)
+        except (wave.Error, ValueError, EOFError, OSError) as err:
+            raise BadInput(f"not a readable WAV file: {err}") from None
     return outcome.as_dict()
 
 

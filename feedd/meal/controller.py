@@ -121,6 +121,7 @@ class MealController:
         self.pending: State | None = None  # the step a go starts from awaiting_go
         self.paused_from: State | None = None
         self.displaced = False  # the arm may be away from home (after a reset)
+        self.food_sunk_m = 0.0  # how far the food surface has sunk below the taught scoop centre
         self.fault_message = ""
         self.estop_source = ""
         self.tick_count = 0
@@ -654,7 +655,9 @@ class MealController:
             size_y=poses.scoop_rectangle_m[1],
             yaw=poses.scoop_rectangle_yaw_rad,
         )
-        point = choose_scoop_point(poses.bowl_scoop_center, policy, self.rng)
+        # The food surface sinks as the meal goes on; follow it down (learnt from short scoops).
+        surface = np.asarray(poses.bowl_scoop_center) - np.array([0.0, 0.0, self.food_sunk_m])
+        point = choose_scoop_point(surface, policy, self.rng)
         self._scoop_point = point
         replay = ScoopReplay(self.scoop_demo, point, self.settings.scoop_speed_factor)
         above = fixed_goal(poses.above_bowl, poses.above_bowl_quaternion)
@@ -701,6 +704,9 @@ class MealController:
             path_length_m=round(meal.bite_path_m, 4),
             **truth,
         )
+        if not check.enough_food:
+            poses = self.config.poses
+            self.food_sunk_m = min(self.food_sunk_m + poses.scoop_deeper_m, poses.food_depth_m)
         if check.enough_food:
             await self._next("scoop_ok", State.TO_STANDOFF)
         elif meal.attempt <= self.settings.max_rescoops:
@@ -790,9 +796,9 @@ class MealController:
                 result = "taken"
                 break
         self._set_camera("spoon", 0.0)
-        if self.probe is not None:
-            fields = {**fields, **self.probe.bite_fields()}
         est, _ = self.mouth_estimate()
+        if self.probe is not None:
+            fields = {**fields, **self.probe.bite_fields(None if est is None else est.position)}
         grams = meal.last_check.estimated_grams if meal.last_check else None
         meal.bite_result = result
         if result == "taken":

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from feedd.drivers.protocol import Arm, GroundTruth
+from feedd.drivers.protocol import Arm, FloatArray, GroundTruth
 
 
 class TruthProbe:
@@ -32,6 +32,15 @@ class TruthProbe:
     def at_mouth_fields(self) -> dict[str, Any]:
         return {"arrival_error_m": round(self._spoon_to_mouth(), 4)}
 
-    def bite_fields(self) -> dict[str, Any]:
+    def bite_fields(self, mouth_estimate: FloatArray | None) -> dict[str, Any]:
+        """True grams of the bite; the spoon's distance from the true mouth (which includes the
+        distance-to-mouth setting); and the mouth estimate's own error, what the tracker got wrong."""
         eaten = self.truth.grams_eaten() - self._eaten_at_bite_start
-        return {"true_grams": round(eaten, 3), "mouth_error_m": round(self._spoon_to_mouth(), 4)}
+        fields: dict[str, Any] = {
+            "true_grams": round(eaten, 3),
+            "mouth_error_m": round(self._spoon_to_mouth(), 4),
+        }
+        if mouth_estimate is not None:
+            error = float(np.linalg.norm(np.asarray(mouth_estimate) - self.truth.mouth_position()))
+            fields["estimate_error_m"] = round(error, 4)
+        return fields
