@@ -235,7 +235,7 @@ def test_daemon_killed_mid_meal_leaves_an_intact_log(tmp_path: Path) -> None:
     try:
         meals = log.list_meals()
         assert len(meals) == 1
-        assert meals[0].status.value == "interrupted"
+        assert meals[0].status == "interrupted"
         meal = log.get_meal(meals[0].id)
         assert len(meal.bites) >= logged
         assert json.dumps(meal.as_dict())  # readable all the way through

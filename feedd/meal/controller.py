@@ -786,7 +786,9 @@ class MealController:
         self._set_camera("spoon", self.config.vision.spoon_rate_hz)
         deadline = self.clock.now() + self.settings.bite_timeout_s
         result = "timeout"
-        fields = self.probe.at_mouth_fields() if self.probe else {}
+        arrived_with, _ = self.mouth_estimate()
+        arrival = None if arrived_with is None else arrived_with.position
+        fields = self.probe.at_mouth_fields(arrival) if self.probe else {}
         empty_in_a_row = 0
         while self.clock.now() < deadline:
             check = await self._spoon_check()
@@ -798,7 +800,7 @@ class MealController:
         self._set_camera("spoon", 0.0)
         est, _ = self.mouth_estimate()
         if self.probe is not None:
-            fields = {**fields, **self.probe.bite_fields(None if est is None else est.position)}
+            fields = {**fields, **self.probe.bite_fields()}
         grams = meal.last_check.estimated_grams if meal.last_check else None
         meal.bite_result = result
         if result == "taken":

@@ -29,18 +29,17 @@ class TruthProbe:
     def scoop_fields(self) -> dict[str, Any]:
         return {"true_grams": round(self.truth.grams_on_spoon(), 3)}
 
-    def at_mouth_fields(self) -> dict[str, Any]:
-        return {"arrival_error_m": round(self._spoon_to_mouth(), 4)}
-
-    def bite_fields(self, mouth_estimate: FloatArray | None) -> dict[str, Any]:
-        """True grams of the bite; the spoon's distance from the true mouth (which includes the
-        distance-to-mouth setting); and the mouth estimate's own error, what the tracker got wrong."""
-        eaten = self.truth.grams_eaten() - self._eaten_at_bite_start
-        fields: dict[str, Any] = {
-            "true_grams": round(eaten, 3),
-            "mouth_error_m": round(self._spoon_to_mouth(), 4),
-        }
+    def at_mouth_fields(self, mouth_estimate: FloatArray | None) -> dict[str, Any]:
+        """At the spoon's arrival at the mouth, where the bite happens: its distance from the true mouth
+        (which includes the distance-to-mouth setting) and the mouth estimate's own error."""
+        fields: dict[str, Any] = {"mouth_error_m": round(self._spoon_to_mouth(), 4)}
         if mouth_estimate is not None:
             error = float(np.linalg.norm(np.asarray(mouth_estimate) - self.truth.mouth_position()))
             fields["estimate_error_m"] = round(error, 4)
         return fields
+
+    def bite_fields(self) -> dict[str, Any]:
+        """When the spoon check saw the bite: the true grams eaten, and how far the mouth then was (the
+        person may have moved away after biting)."""
+        eaten = self.truth.grams_eaten() - self._eaten_at_bite_start
+        return {"true_grams": round(eaten, 3), "spoon_to_mouth_after_m": round(self._spoon_to_mouth(), 4)}
