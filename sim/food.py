@@ -47,7 +47,9 @@ FOOD_PROFILES: dict[str, FoodProfile] = {
         spinning_friction=0.001,
         angular_damping=0.9,
         rgba=(0.96, 0.88, 0.62, 1.0),
-        count=300,
+        # 300 grains made a pile 3.2 cm in radius that the scoops dug out by the fourth bite (rice does
+        # not fill the holes, as the feeding paper saw); 550 (about 72 g) serves a 10-bite demo.
+        count=550,
     ),
     # Peanuts: tan-brown, bigger and heavier, they roll and settle back into a scooped hole.
     "peanuts": FoodProfile(
