@@ -56,7 +56,9 @@ async def test_schemathesis_finds_no_server_error_and_no_schema_break(
         "--seed", "1",
         "--workers", "1",
         "--request-timeout", "30",
-        "--exclude-path-regex", "/stream$",  # an endless MJPEG stream has no end for a checker to wait for
+        # an endless MJPEG stream has no end for a checker to wait for; a WAV body it cannot generate
+        # (the audio route's answers to bad bodies are tested in test_api_live)
+        "--exclude-path-regex", "/stream$|/speech/audio$",
         "--no-color",
         "--report-dir", str(tmp_path),
     ]  # fmt: skip

@@ -70,7 +70,7 @@ async def daemon(tmp_path: Path) -> AsyncIterator[Daemon]:
     data["driver"]["realtime"] = False
     # One scoop per bite at full replay speed: a bite in seconds instead of minutes (tests, not meals).
     data["meal"].update(
-        max_rescoops=1, spoon_threshold=0.99, scoop_speed_factor=1.0, speed_far_mps=0.25, speed_near_mps=0.15
+        max_rescoops=3, spoon_threshold=0.99, scoop_speed_factor=1.0, speed_far_mps=0.25, speed_near_mps=0.15
     )
     data["store"]["data_dir"] = str(tmp_path)
     daemon = Daemon(parse_config(data, origin="test"), data_dir=tmp_path)

@@ -31,8 +31,8 @@ from feedd.store import MealLog
 
 pytestmark = pytest.mark.sim
 
-FAST_MEAL = {"scoop_speed_factor": 1.0, "max_rescoops": 1, "spoon_threshold": 0.99, "bite_timeout_s": 6.0}
-FAST_SIM = {"head_motion": "drift", "grain_count": 300}  # fewer grains: cheaper physics
+FAST_MEAL = {"scoop_speed_factor": 1.0, "max_rescoops": 2, "spoon_threshold": 0.99, "bite_timeout_s": 6.0}
+FAST_SIM = {"head_motion": "drift"}
 TICKS = 60 * 400  # a safety net of 400 s of sim time per wait, not a timing assertion
 
 

@@ -461,6 +461,8 @@ class MealController:
             before = self.state
             if before is State.ESTOPPED and trigger == "estop":
                 return True  # latched already: taken, nothing changes
+            if trigger not in self._machine.get_triggers(before.value):
+                return False  # not from this state: refused by the caller, with its reason
             try:
                 ok = await self._fsm.trigger(trigger)
             except MachineError:
