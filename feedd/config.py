@@ -324,6 +324,18 @@ def parse_config(data: Mapping[str, Any], origin: str = "config") -> Config:
         raise ConfigError(f"invalid configuration ({origin}): {err}") from None
 
 
+def parse_meal_settings(data: Mapping[str, Any], origin: str = "settings") -> MealSettings:
+    """A profile's settings, validated like the config file (strict, errors name the key)."""
+    import json
+
+    try:
+        return MealSettings.model_validate_json(json.dumps(data))
+    except ValidationError as err:
+        raise ConfigError(_format_errors(err, origin)) from None
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"invalid {origin}: {err}") from None
+
+
 def load_config(path: Path | None = None, environ: Mapping[str, str] | None = None) -> Config:
     """Load ``path`` (default: config/default.toml) with FEEDD_* overrides applied on top."""
     environ = os.environ if environ is None else environ

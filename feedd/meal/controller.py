@@ -25,9 +25,9 @@ from transitions.core import MachineError
 from transitions.extensions.asyncio import AsyncMachine
 
 from feedd.commands import Command, CommandKind, CommandResult, CommandSource
-from feedd.config import Autonomy, Config, MealSettings
+from feedd.config import Autonomy, Config, MealSettings, parse_meal_settings
 from feedd.drivers.protocol import Driver, DriverHalted, FloatArray, Frame
-from feedd.errors import ConfigError, FeeddError, MotionLocked, SafetyFault
+from feedd.errors import FeeddError, MotionLocked, SafetyFault
 from feedd.events import EventBus, EventKind
 from feedd.meal.evaluation import TruthProbe
 from feedd.meal.machine import (
@@ -59,8 +59,6 @@ from feedd.vision.spoon import (
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
-
-LEVEL = np.array([0.0, 0.0, 0.0, 1.0])  # tool orientation in transit: spoon level, pointing +x
 
 
 class _FsmModel:
@@ -430,10 +428,7 @@ class MealController:
                 f"settings change only while the robot is not moving (now {DESCRIPTIONS[self.state]})"
             )
         merged = {**self.settings.model_dump(mode="json"), **changes}
-        try:
-            settings = MealSettings.model_validate_json(_json(merged))
-        except Exception as err:
-            raise ConfigError(_validation_text(err)) from None
+        settings = parse_meal_settings(merged)
         self.settings = settings
         self.bus.publish(EventKind.SETTINGS, settings=settings.model_dump(mode="json"))
         return settings
@@ -957,16 +952,3 @@ class MealController:
             },
             "ticks": self.tick_count,
         }
-
-
-def _json(data: dict[str, Any]) -> str:
-    import json
-
-    return json.dumps(data)
-
-
-def _validation_text(err: Exception) -> str:
-    errors = getattr(err, "errors", None)
-    if callable(errors):
-        return "; ".join(".".join(str(p) for p in e["loc"]) + ": " + e["msg"] for e in errors())
-    return str(err)
