@@ -14,7 +14,7 @@ import tomllib
 from collections.abc import Mapping
 from enum import StrEnum
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -24,6 +24,7 @@ from feedd.inputs.settings import InputsConfig
 DEFAULT_CONFIG_PATH = Path(__file__).resolve().parent.parent / "config" / "default.toml"
 
 Vec3 = tuple[float, float, float]
+M = TypeVar("M", bound=BaseModel)
 Quat = tuple[float, float, float, float]  # x, y, z, w
 
 
@@ -312,28 +313,25 @@ def _merge(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def parse_config(data: Mapping[str, Any], origin: str = "config") -> Config:
+def _validate(model: type[M], data: Mapping[str, Any], origin: str) -> M:
     import json
 
     try:
         # JSON mode: tuples accept lists (TOML has no tuples) while strictness still refuses "5" for 5.
-        return Config.model_validate_json(json.dumps(data))
+        return model.model_validate_json(json.dumps(data))
     except ValidationError as err:
         raise ConfigError(_format_errors(err, origin)) from None
     except (TypeError, ValueError) as err:
         raise ConfigError(f"invalid configuration ({origin}): {err}") from None
 
 
+def parse_config(data: Mapping[str, Any], origin: str = "config") -> Config:
+    return _validate(Config, data, origin)
+
+
 def parse_meal_settings(data: Mapping[str, Any], origin: str = "settings") -> MealSettings:
     """A profile's settings, validated like the config file (strict, errors name the key)."""
-    import json
-
-    try:
-        return MealSettings.model_validate_json(json.dumps(data))
-    except ValidationError as err:
-        raise ConfigError(_format_errors(err, origin)) from None
-    except (TypeError, ValueError) as err:
-        raise ConfigError(f"invalid {origin}: {err}") from None
+    return _validate(MealSettings, data, origin)
 
 
 def load_config(path: Path | None = None, environ: Mapping[str, str] | None = None) -> Config:
