@@ -66,6 +66,13 @@ class ControlConfig(Strict):
     motion_event_every: int = Field(
         6, ge=1, le=1000, description="Publish motion progress every N ticks (telemetry, 10 Hz at 60 Hz)."
     )
+    watchdog_s: float = Field(
+        0.1,
+        gt=0.0,
+        le=1.0,
+        description="s. The driver halts the arm when no joint command or heartbeat came this long "
+        "(a frozen daemon must not leave a moving arm; ADA aborts after 0.5 s of silence).",
+    )
 
 
 class MealSettings(Strict):
@@ -254,6 +261,16 @@ class ApiConfig(Strict):
     viewer_tokens: tuple[str, ...] = ()
     operator_tokens: tuple[str, ...] = ()
     cors_origins: tuple[str, ...] = ()
+    allowed_origins: tuple[str, ...] = Field(
+        (),
+        description="Origins (scheme://host:port) besides the dashboard's own that may command the API; "
+        "a browser page of any other origin is refused, so a web page cannot move the arm.",
+    )
+    allowed_hosts: tuple[str, ...] = Field(
+        (),
+        description="Host header values besides the bind address and localhost that the API answers "
+        "(e.g. the name of a reverse proxy); any other is refused, against DNS rebinding.",
+    )
 
 
 class Config(Strict):
