@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from feedd.commands import Command, CommandKind, CommandSource
-from feedd.config import Config, load_config, parse_config
+from feedd.config import Config, load_config
 from feedd.errors import ConfigError
 from feedd.events import EventKind
 from feedd.meal.machine import State
@@ -28,18 +28,15 @@ from feedd.meal.machine import State
 log = logging.getLogger("feedd")
 
 
-def _with(config: Config, section: str, **changes: Any) -> Config:
-    """A copy of ``config`` with fields of one section replaced, validated again."""
-    data = config.model_dump(mode="json")
-    data[section] = {**data[section], **changes}
-    return parse_config(data, origin="command line")
+def _config_from_args(args: argparse.Namespace, overrides: dict[str, Any] | None = None) -> Config:
+    """The config file, FEEDD_* variables, then the flags: merged as raw data and validated once.
 
-
-def _config_from_args(args: argparse.Namespace) -> Config:
-    config = load_config(Path(args.config) if args.config else None)
+    Flags are overrides of the raw data, never edits of a validated model: dumping a model masks its
+    secrets (a shared key would come back as '**********') and would skip the one validation path."""
+    overrides = dict(overrides or {})
     if getattr(args, "data_dir", None):
-        config = _with(config, "store", data_dir=str(args.data_dir))
-    return config
+        overrides["store"] = {"data_dir": str(args.data_dir)}
+    return load_config(Path(args.config) if args.config else None, overrides=overrides)
 
 
 # ---------------------------------------------------------------------------- demo
@@ -221,19 +218,17 @@ def _print_summary(summary: dict[str, Any]) -> None:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    config = _config_from_args(args)
-    settings = dict(config.driver.settings)
-    settings["food"] = args.food
+    settings: dict[str, Any] = {"food": args.food}
     if args.head_motion:
         settings["head_motion"] = args.head_motion
-    config = _with(config, "driver", realtime=bool(args.realtime), seed=args.seed, settings=settings)
+    overrides: dict[str, Any] = {
+        "driver": {"realtime": bool(args.realtime), "seed": args.seed, "settings": settings},
+        # The demo is its own person: it listens on no network input (a running daemon may hold the ports).
+        "inputs": {"udp": {"enabled": False}, "lsl": {"enabled": False}},
+    }
     if args.autonomy:
-        config = _with(config, "meal", autonomy=args.autonomy)
-    # The demo is its own person: it listens on no network input (a running daemon may hold the ports).
-    inputs = config.model_dump(mode="json")["inputs"]
-    inputs["udp"]["enabled"] = False
-    inputs["lsl"]["enabled"] = False
-    config = _with(config, "inputs", **inputs)
+        overrides["meal"] = {"autonomy": args.autonomy}
+    config = _config_from_args(args, overrides)
     summary = asyncio.run(run_demo(config, args.bites))
     if args.json:
         print(json.dumps(summary, indent=2))
@@ -271,25 +266,26 @@ async def serve(config: Config) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    config = _config_from_args(args)
-    api_changes: dict[str, Any] = {}
+    api: dict[str, Any] = {}
     if args.host:
-        api_changes["host"] = args.host
+        api["host"] = args.host
     if args.port is not None:
-        api_changes["port"] = args.port
-    if api_changes:
-        config = _with(config, "api", **api_changes)
+        api["port"] = args.port
+    config = _config_from_args(args, {"api": api} if api else None)
     asyncio.run(serve(config))
     return 0
 
 
 def cmd_check_config(args: argparse.Namespace) -> int:
+    """The file alone, or with --env the FEEDD_* variables too: exactly what ``run`` would load."""
+    environ = dict(os.environ) if args.env else {}
     try:
-        config = load_config(Path(args.file), environ={})
+        config = load_config(Path(args.file), environ=environ)
     except ConfigError as err:
         print(err.message, file=sys.stderr)
         return 2
-    print(f"{args.file}: ok (driver {config.driver.name}, autonomy {config.meal.autonomy.value})")
+    with_env = " with the FEEDD_* variables" if args.env else ""
+    print(f"{args.file}{with_env}: ok (driver {config.driver.name}, autonomy {config.meal.autonomy.value})")
     return 0
 
 
@@ -319,15 +315,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     check = sub.add_parser("check-config", help="validate a config file and say what is wrong")
     check.add_argument("file")
+    check.add_argument("--env", action="store_true", help="apply the FEEDD_* variables as run does")
     check.set_defaults(func=cmd_check_config)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(
-        level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
-    )
+    level = logging.getLevelName(str(args.log_level).upper())
+    if not isinstance(level, int):
+        print(f"--log-level (or FEEDD_LOG_LEVEL): unknown level {args.log_level!r}", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args))
     except ConfigError as err:

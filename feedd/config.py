@@ -5,19 +5,33 @@ values are not coerced from strings. Every safety-relevant field states its unit
 is what it is. Environment overrides use double underscores for nesting:
 ``FEEDD_MEAL__AUTONOMY=auto`` or ``FEEDD_CONTROL__TICK_HZ=60``; the value is read as a TOML value
 (``5``, ``true``, ``"auto"``, ``[0.1, 0.2]``) and, failing that, as a plain string.
+
+One path validates every source: the file, then FEEDD_* variables, then the command line's flags are
+merged as raw data and validated once (``load_config``), never a dumped model again (a dump masks
+secrets). Beyond each key's own bounds it refuses non-finite numbers anywhere, inverted boxes, taught
+poses outside the workspace, a fallback mouth the spoon would reach from beside or behind the face,
+joint vectors that do not fit the driver's arm, the driver's own table when the driver's model refuses
+it, network inputs that could clear an e-stop or listen off loopback unsigned, and short tokens on a
+reachable API. Every error names the key as written in the file (``safety.workspace_max[2]``).
 """
 
 from __future__ import annotations
 
+import functools
+import json
+import math
 import os
+import stat
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from enum import StrEnum
 from pathlib import Path
 from typing import Any, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from feedd.config_problems import KeyProblems, is_loopback_host, raise_problems
+from feedd.drivers.registry import DriverDeclaration, load_driver_declaration
 from feedd.errors import ConfigError
 from feedd.inputs.settings import InputsConfig
 
@@ -27,9 +41,16 @@ Vec3 = tuple[float, float, float]
 M = TypeVar("M", bound=BaseModel)
 Quat = tuple[float, float, float, float]  # x, y, z, w
 
+# FEEDD_* variables that the CLI and the tools read themselves: never config keys.
+NOT_CONFIG_VARIABLES = frozenset({"FEEDD_CONFIG", "FEEDD_LOG_LEVEL", "FEEDD_SKIP_APT"})
+MAX_CONFIG_BYTES = 1 << 20  # a config is a few kB; this refuses /dev/zero-like files before reading
+MIN_REMOTE_TOKEN_CHARS = 16  # an API token on a reachable address (the UDP shared key's minimum too)
+MAX_APPROACH_ANGLE_DEG = 60.0  # the spoon meets the face at most this far from the person's facing
+
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+    # allow_inf_nan=False: an infinite box is no limit and NaN fails every comparison open.
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
 
 
 class Autonomy(StrEnum):
@@ -168,6 +189,38 @@ class SafetyConfig(Strict):
     )
     stall_s: float = Field(3.0, gt=0.0, le=60.0, description="No progress for this long = stalled motion, s.")
 
+    @model_validator(mode="after")
+    def _box_not_inverted(self) -> SafetyConfig:
+        raise_problems(
+            [
+                (
+                    f"workspace_min[{axis}]",
+                    f"{low} must be below workspace_max[{axis}] ({high}): the box would be empty",
+                )
+                for axis, (low, high) in enumerate(zip(self.workspace_min, self.workspace_max, strict=True))
+                if not low < high
+            ]
+        )
+        return self
+
+    def outside(self, point: Sequence[float]) -> str | None:
+        """Why ``point`` (m, base frame) is not where the spoon may be, or None when it may."""
+        for axis, (value, low, high) in enumerate(
+            zip(point, self.workspace_min, self.workspace_max, strict=True)
+        ):
+            if not low <= value <= high:
+                return (
+                    f"{_vec(point)} is outside the workspace on axis {'xyz'[axis]} "
+                    f"(safety.workspace_min[{axis}] {low} to safety.workspace_max[{axis}] {high})"
+                )
+        radial = math.hypot(point[0], point[1])
+        if radial < self.base_keep_away_m:
+            return (
+                f"{_vec(point)} is {radial:.3f} m from the base axis, inside "
+                f"safety.base_keep_away_m ({self.base_keep_away_m} m)"
+            )
+        return None
+
 
 class PosesConfig(Strict):
     """Taught positions in the base frame (Obi's Teach button): where things are on this table.
@@ -214,8 +267,24 @@ class PosesConfig(Strict):
     )
     delivery_fallback: Vec3 = Field(
         (0.72, 0.10, 0.40),
-        description="Taught mouth position, used when no face is seen at the start of a bite, m.",
+        description="Taught mouth position, used when no face is seen at the start of a bite, m. The "
+        "spoon comes to it from the robot's side, so it must be in the workspace with its stand-off and "
+        "approach poses, and in front of the person (inputs.speech.person_facing) toward the robot.",
     )
+
+    @model_validator(mode="after")
+    def _shapes(self) -> PosesConfig:
+        problems = [
+            (f"scoop_rectangle_m[{i}]", f"{side} must be a positive length (m)")
+            for i, side in enumerate(self.scoop_rectangle_m)
+            if side <= 0.0
+        ]
+        for name in ("above_bowl_quaternion", "spoon_calibration_quaternion"):
+            norm = math.sqrt(sum(c * c for c in getattr(self, name)))
+            if abs(norm - 1.0) > 1e-3:
+                problems.append((name, f"must be a unit quaternion (x, y, z, w); its norm is {norm:.4g}"))
+        raise_problems(problems)
+        return self
 
 
 class SpoonVisionConfig(Strict):
@@ -272,6 +341,24 @@ class ApiConfig(Strict):
         "(e.g. the name of a reverse proxy); any other is refused, against DNS rebinding.",
     )
 
+    @model_validator(mode="after")
+    def _long_tokens_off_loopback(self) -> ApiConfig:
+        if is_loopback_host(self.host):
+            return self
+        raise_problems(
+            [
+                (
+                    f"{kind}[{i}]",
+                    f"a token of {len(token)} characters is guessable; api.host {self.host!r} is "
+                    f"reachable from other machines, so tokens need at least {MIN_REMOTE_TOKEN_CHARS}",
+                )
+                for kind in ("operator_tokens", "viewer_tokens")
+                for i, token in enumerate(getattr(self, kind))
+                if len(token) < MIN_REMOTE_TOKEN_CHARS
+            ]
+        )
+        return self
+
 
 class Config(Strict):
     driver: DriverConfig = DriverConfig()
@@ -288,14 +375,122 @@ class Config(Strict):
     def data_dir(self) -> Path:
         return Path(os.path.expanduser(self.store.data_dir))
 
+    @model_validator(mode="after")
+    def _taught_poses_reachable(self) -> Config:
+        problems: list[tuple[str, str]] = []
+        for name in ("delivery_fallback", "above_bowl", "spoon_calibration", "bowl_scoop_center"):
+            why = self.safety.outside(getattr(self.poses, name))
+            if why is not None:
+                problems.append((f"poses.{name}", why))
+        if not any(path == "poses.delivery_fallback" for path, _ in problems):
+            problems += _fallback_delivery_problems(self)
+        raise_problems(problems)
+        return self
 
-def _format_errors(err: ValidationError, origin: str) -> str:
+
+def _vec(point: Sequence[float]) -> str:
+    return "(" + ", ".join(f"{v:.3f}" for v in point) + ")"
+
+
+def _fallback_delivery_problems(config: Config) -> list[tuple[str, str]]:
+    """The spoon reaches the fallback mouth as it reaches a seen one (feedd.motion.delivery): along the
+    horizontal line from the mouth toward the robot base, stopping at the stand-off, then at
+    distance_to_mouth. Those poses must be in the workspace, and the line must come from in front of
+    the person's face: a mouth taught where the robot would arrive from the side or from behind the
+    head puts the face between the spoon and its goal."""
+    mouth = config.poses.delivery_fallback
+    toward_base = (-mouth[0], -mouth[1])
+    norm = math.hypot(*toward_base)
+    key = "poses.delivery_fallback"
+    if norm < 1e-6:
+        return [(key, f"{_vec(mouth)} is above the robot base: there is no approach direction")]
+    direction = (toward_base[0] / norm, toward_base[1] / norm)
+    problems = []
+    facing = config.inputs.speech.person_facing  # horizontal unit vector (its validator makes it so)
+    cos_angle = max(-1.0, min(1.0, direction[0] * facing[0] + direction[1] * facing[1]))
+    angle = math.degrees(math.acos(cos_angle))
+    if angle > MAX_APPROACH_ANGLE_DEG:
+        problems.append(
+            (
+                key,
+                f"the spoon would come to this mouth at {angle:.0f} degrees from the way the person faces "
+                f"(inputs.speech.person_facing {_vec(facing)}), i.e. from "
+                f"{'behind' if angle > 90.0 else 'beside'} the face; a fallback must be in front of the "
+                f"person, toward the robot (at most {MAX_APPROACH_ANGLE_DEG:.0f} degrees)",
+            )
+        )
+    for setting in ("stand_off_m", "distance_to_mouth_m"):
+        distance = getattr(config.meal, setting)
+        pose = (mouth[0] + distance * direction[0], mouth[1] + distance * direction[1], mouth[2])
+        why = config.safety.outside(pose)
+        if why is not None:
+            problems.append((key, f"its delivery pose at meal.{setting} ({distance} m) {why}"))
+    return problems
+
+
+def _key_path(loc: Sequence[int | str]) -> str:
+    """``('safety', 'workspace_max', 2)`` -> ``safety.workspace_max[2]``: the key as the file writes it."""
+    path = ""
+    for part in loc:
+        path += f"[{part}]" if isinstance(part, int) else (f".{part}" if path else str(part))
+    return path
+
+
+def _join(prefix: str, relative: str) -> str:
+    if not prefix:
+        return relative
+    return prefix + relative if relative.startswith("[") else f"{prefix}.{relative}"
+
+
+def _leaf_paths(tree: Mapping[str, Any], prefix: str = "") -> list[str]:
+    paths = []
+    for key, value in tree.items():
+        path = _join(prefix, str(key))
+        if isinstance(value, Mapping) and value:
+            paths += _leaf_paths(value, path)
+        else:
+            paths.append(path)
+    return paths
+
+
+class _Sources:
+    """Which layer set a key, so an error from an override says where to look (the file is default)."""
+
+    def __init__(self, environ: Mapping[str, str] | None, cli: Mapping[str, Any] | None) -> None:
+        self._labels: dict[str, str] = {}
+        for key in environ or {}:
+            if key.startswith("FEEDD_") and key not in NOT_CONFIG_VARIABLES:
+                self._labels[".".join(key[len("FEEDD_") :].lower().split("__"))] = key
+        for path in _leaf_paths(cli or {}):
+            self._labels[path] = "the command line"
+
+    def of(self, path: str) -> str | None:
+        found = None
+        for leaf, label in self._labels.items():
+            if path == leaf or path.startswith((leaf + ".", leaf + "[")):
+                found = label  # the command line was added last: it wins as it does when merging
+        return found
+
+
+def _error_lines(err: ValidationError, prefix: str = "") -> list[tuple[str, str]]:
     lines = []
     for e in err.errors():
-        path = ".".join(str(p) for p in e["loc"]) or "(top level)"
+        where = _join(prefix, _key_path(e["loc"]))
+        problems = e.get("ctx", {}).get("error")
+        if isinstance(problems, KeyProblems):
+            lines += [(_join(where, path), message) for path, message in problems.problems]
+            continue
         msg = "unknown key" if e["type"] == "extra_forbidden" else e["msg"]
-        lines.append(f"{path}: {msg}")
-    return f"invalid configuration ({origin}):\n  " + "\n  ".join(lines)
+        lines.append((where or "(top level)", msg.removeprefix("Value error, ")))
+    return lines
+
+
+def _format_errors(lines: list[tuple[str, str]], origin: str, sources: _Sources | None = None) -> str:
+    shown = []
+    for path, msg in lines:
+        source = sources.of(path) if sources else None
+        shown.append(f"{path}: {msg}" + (f" (from {source})" if source else ""))
+    return f"invalid configuration ({origin}):\n  " + "\n  ".join(shown)
 
 
 def _parse_env_value(raw: str) -> Any:
@@ -308,7 +503,7 @@ def _parse_env_value(raw: str) -> Any:
 def env_overrides(environ: Mapping[str, str]) -> dict[str, Any]:
     tree: dict[str, Any] = {}
     for key, raw in environ.items():
-        if not key.startswith("FEEDD_") or key in ("FEEDD_CONFIG",):
+        if not key.startswith("FEEDD_") or key in NOT_CONFIG_VARIABLES:
             continue
         path = key[len("FEEDD_") :].lower().split("__")
         node = tree
@@ -330,20 +525,70 @@ def _merge(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _validate(model: type[M], data: Mapping[str, Any], origin: str) -> M:
-    import json
-
+def _validate_lines(model: type[M], data: Mapping[str, Any]) -> tuple[M | None, list[tuple[str, str]]]:
     try:
         # JSON mode: tuples accept lists (TOML has no tuples) while strictness still refuses "5" for 5.
-        return model.model_validate_json(json.dumps(data))
+        return model.model_validate_json(json.dumps(data)), []
     except ValidationError as err:
-        raise ConfigError(_format_errors(err, origin)) from None
-    except (TypeError, ValueError) as err:
-        raise ConfigError(f"invalid configuration ({origin}): {err}") from None
+        return None, _error_lines(err)
+    except (TypeError, ValueError) as err:  # not representable at all (a TOML date, a circular value)
+        return None, [("(top level)", str(err))]
 
 
-def parse_config(data: Mapping[str, Any], origin: str = "config") -> Config:
-    return _validate(Config, data, origin)
+def _validate(model: type[M], data: Mapping[str, Any], origin: str) -> M:
+    value, lines = _validate_lines(model, data)
+    if value is None:
+        raise ConfigError(_format_errors(lines, origin))
+    return value
+
+
+@functools.lru_cache(maxsize=8)
+def _declaration(name: str) -> DriverDeclaration:
+    return load_driver_declaration(name)  # entry points do not change while the process runs
+
+
+def _driver_problems(data: Mapping[str, Any]) -> list[tuple[str, str]]:
+    """The driver's own checks: its [driver.settings] model and its number of arm joints.
+
+    Run on the raw data, so they are reported together with the model's own errors."""
+    driver = data.get("driver", {})
+    driver = driver if isinstance(driver, Mapping) else {}
+    name = driver.get("name", DriverConfig.model_fields["name"].default)
+    if not isinstance(name, str):
+        return []  # the model reports driver.name
+    try:
+        declaration = _declaration(name)
+    except ConfigError as err:
+        path, _, message = err.message.partition(": ")
+        return [(path, message)]
+    problems: list[tuple[str, str]] = []
+    settings = driver.get("settings", {})
+    if isinstance(settings, Mapping):
+        _, lines = _validate_lines(declaration.settings_model, settings)
+        problems += [(_join("driver.settings", path), msg) for path, msg in lines]
+    poses = data.get("poses", {})
+    home = poses.get("home_joints") if isinstance(poses, Mapping) else None
+    if home is None:
+        home = PosesConfig.model_fields["home_joints"].default
+    if isinstance(home, list | tuple) and len(home) != declaration.arm_dof:
+        problems.append(
+            (
+                "poses.home_joints",
+                f"{len(home)} joint angles, but the {name} arm has {declaration.arm_dof} joints",
+            )
+        )
+    return problems
+
+
+def parse_config(
+    data: Mapping[str, Any], origin: str = "config", *, sources: _Sources | None = None
+) -> Config:
+    """Validate raw config data (as read from TOML, overrides merged in): the one validation path."""
+    config, lines = _validate_lines(Config, data)
+    lines += _driver_problems(data)
+    if config is None or lines:
+        raise ConfigError(_format_errors(lines, origin, sources))
+    return config
 
 
 def parse_meal_settings(data: Mapping[str, Any], origin: str = "settings") -> MealSettings:
@@ -351,16 +596,45 @@ def parse_meal_settings(data: Mapping[str, Any], origin: str = "settings") -> Me
     return _validate(MealSettings, data, origin)
 
 
-def load_config(path: Path | None = None, environ: Mapping[str, str] | None = None) -> Config:
-    """Load ``path`` (default: config/default.toml) with FEEDD_* overrides applied on top."""
+def read_config_file(path: Path) -> dict[str, Any]:
+    """The TOML table in ``path``; ConfigError with one clear line for anything that is not one."""
+    try:
+        info = path.stat()
+        if not stat.S_ISREG(info.st_mode):
+            kind = "a directory" if stat.S_ISDIR(info.st_mode) else "not a regular file"
+            raise ConfigError(f"{path}: not a config file ({kind})")
+        if info.st_size > MAX_CONFIG_BYTES:
+            raise ConfigError(f"{path}: not a config file ({info.st_size} bytes; at most {MAX_CONFIG_BYTES})")
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise ConfigError(f"config file not found: {path}") from None
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read the config file: {err.strerror or err}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ConfigError(
+            f"{path}: not a text file (not UTF-8 at byte {err.start}); a config is TOML"
+        ) from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: not valid TOML: {err}") from None
+
+
+def load_config(
+    path: Path | None = None,
+    environ: Mapping[str, str] | None = None,
+    overrides: Mapping[str, Any] | None = None,
+) -> Config:
+    """Load ``path`` (default: $FEEDD_CONFIG, else config/default.toml), merge the FEEDD_* variables of
+    ``environ`` and then ``overrides`` (the command line's flags, as raw config data) on top, and
+    validate the result once."""
     environ = os.environ if environ is None else environ
     if path is None and environ.get("FEEDD_CONFIG"):
         path = Path(environ["FEEDD_CONFIG"])
     path = path or DEFAULT_CONFIG_PATH
-    try:
-        data = tomllib.loads(path.read_text()) if path.exists() or path != DEFAULT_CONFIG_PATH else {}
-    except FileNotFoundError:
-        raise ConfigError(f"config file not found: {path}") from None
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{path}: not valid TOML: {err}") from None
-    return parse_config(_merge(data, env_overrides(environ)), origin=str(path))
+    # An installed wheel has no config/ folder: the models' defaults are the same values.
+    data = {} if path == DEFAULT_CONFIG_PATH and not path.exists() else read_config_file(path)
+    merged = _merge(_merge(data, env_overrides(environ)), overrides or {})
+    return parse_config(merged, origin=str(path), sources=_Sources(environ, overrides))

@@ -6,14 +6,19 @@ An unknown or invalid key is a ConfigError naming the key's path, e.g.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from feedd.drivers.registry import DriverDeclaration
 from feedd.errors import ConfigError
 
 SETTINGS_PATH = "driver.settings"
+ARM_DOF = 7  # the Panda's arm joints (sim/kinematics.py ARM_JOINT_NAMES); the fingers are the gripper
+# Strict like feedd's own config: no coercion of "5" to 5, no inf or NaN, unknown keys refused.
+_STRICT = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 HeadMotionKind = Literal["still", "drift", "look_around", "lean_in"]
 FoodKind = Literal["rice", "peanuts"]
@@ -24,7 +29,7 @@ class SceneCameraSettings(BaseModel):
     mouth tracker with a latency budget of a few hundred ms and costs 8 % of a core. At 45 degrees
     the face, 0.55 m away, is about 75 px wide: above the Haar detector's 40 px minimum."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = _STRICT
 
     width: int = Field(default=320, gt=0, le=1920, description="pixels")
     height: int = Field(default=240, gt=0, le=1080, description="pixels")
@@ -50,7 +55,7 @@ class SpoonCameraSettings(SceneCameraSettings):
 class SimSettings(BaseModel):
     """Defaults chosen for cost on 2 cores: TinyRenderer is the sim's expense (DESIGN.md)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = _STRICT
 
     food: FoodKind = "rice"
     grain_count: int | None = Field(
@@ -69,18 +74,31 @@ class SimSettings(BaseModel):
     scene_camera: SceneCameraSettings = SceneCameraSettings()
     spoon_camera: SpoonCameraSettings = SpoonCameraSettings()
     start_joints: list[float] | None = Field(
-        default=None, min_length=7, max_length=7, description="rad; default: the home configuration"
+        default=None,
+        min_length=ARM_DOF,
+        max_length=ARM_DOF,
+        description="rad; default: the home configuration",
     )
 
 
 def parse_settings(raw: Mapping[str, object]) -> SimSettings:
     """Validate ``raw``; a bad key raises ConfigError with the key's full path."""
     try:
-        return SimSettings.model_validate(dict(raw))
-    except ValidationError as error:
+        # JSON mode, as feedd.config validates the file: TOML lists fill tuples, nothing is coerced.
+        return SimSettings.model_validate_json(json.dumps(dict(raw)))
+    except (TypeError, ValueError) as error:
+        if not isinstance(error, ValidationError):
+            raise ConfigError(f"{SETTINGS_PATH}: {error}") from None
         problems = []
         for item in error.errors():
-            path = ".".join([SETTINGS_PATH, *(str(part) for part in item["loc"])])
+            path = SETTINGS_PATH + "".join(
+                f"[{part}]" if isinstance(part, int) else f".{part}" for part in item["loc"]
+            )
             reason = "unknown setting" if item["type"] == "extra_forbidden" else item["msg"]
             problems.append(f"{path}: {reason}")
         raise ConfigError("; ".join(problems)) from None
+
+
+# Registered as ``feedd.driver_settings: pybullet = sim.settings:DECLARATION``: feedd's config check
+# validates [driver.settings] and the joint vectors with it, without importing PyBullet.
+DECLARATION = DriverDeclaration(settings_model=SimSettings, arm_dof=ARM_DOF)

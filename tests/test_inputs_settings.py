@@ -44,6 +44,12 @@ def test_defaults_are_valid_and_safe() -> None:
         ({"speech": {"person_facing": [0.0, 0.0, 1.0]}}, ("speech", "person_facing")),
         ({"speech": {"person_facing": [1.0, 0.0]}}, ("speech", "person_facing")),
         ({"lsl": {"markers": {"go": "jump"}}}, ("lsl", "markers")),
+        ({"lsl": {"markers": {"clear": "reset"}}}, ("lsl", "markers")),
+        ({"udp": {"commands": ["go", "reset"]}}, ("udp",)),
+        ({"udp": {"bind_address": "0.0.0.0"}}, ("udp",)),  # off loopback without a shared key
+        ({"udp": {"guard": {"confirm_window_s": float("inf")}}}, ("udp", "guard", "confirm_window_s")),
+        ({"udp": {"receive_buffer_bytes": 100}}, ("udp", "receive_buffer_bytes")),
+        ({"switch": {"long_press_s": float("nan")}}, ("switch", "long_press_s")),
         ({"bluetooth": {}}, ("bluetooth",)),
     ],
 )

@@ -4,19 +4,26 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import shutil
+import sqlite3
+import subprocess
 import sys
+import time
 from collections.abc import AsyncIterator, Sequence
+from pathlib import Path
 from typing import Any
 
 import pytest
+from pydantic import ValidationError
 
 from feedd.commands import Command, CommandKind, CommandResult, CommandSource
 from feedd.events import Event, EventBus, EventKind
-from feedd.inputs.gobit_packet import sign, signed_packet
-from feedd.inputs.settings import GoGuardConfig, SwitchConfig, UdpGoBitConfig
+from feedd.inputs.gobit_packet import GoBitPacket, sign, signed_packet
+from feedd.inputs.settings import GoGuardConfig, LslConfig, SwitchConfig, UdpGoBitConfig
 from feedd.inputs.switch import SwitchInput
 from feedd.inputs.udp import UdpGoBitInput
+from feedd.store import MealLog
 
 KEY = "a shared key of the decoder"
 
@@ -360,3 +367,196 @@ async def test_disabled_input_does_not_listen(router: RecordingRouter, bus: Even
     assert udp.bound_address is None
     assert udp.health()["listening"] is False
     await udp.stop()
+
+
+# -- hardening: what an attacker sends, and what the input does with it -------------------------------
+
+
+def udp_log_lines(caplog: pytest.LogCaptureFixture) -> list[logging.LogRecord]:
+    return [r for r in caplog.records if r.name.startswith("feedd.inputs")]
+
+
+async def test_a_non_ascii_mac_is_refused_as_bad_mac_without_an_exception(
+    router: RecordingRouter, bus: EventBus, clock: Clock, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The report: 611 packets with a JSON-escaped non-ASCII mac raised 611 TypeErrors (tracebacks)."""
+    caplog.set_level(logging.INFO, logger="feedd")
+    config = UdpGoBitConfig(port=0, shared_key=KEY, guard=GoGuardConfig(refractory_s=0.0))
+    udp = await started(config, router, bus, clock)
+    try:
+        hostile = [
+            b'{"cmd": "go", "seq": 7, "mac": "\\u00e9\\u00e9"}',
+            b'{"cmd": "go", "seq": 8, "mac": "' + b"\\u2603" * 20 + b'"}',
+            b'{"cmd": "go", "seq": 9, "mac": "\\ud800"}',  # a lone surrogate
+        ]
+        await send(port_of(udp), hostile, repeat=204)  # 612 packets
+        health = await received(udp, 612)
+        assert health["refused_by_reason"] == {"bad_mac": 612}
+        assert router.commands == []
+        # The decoder still takes a good packet afterwards.
+        await send(port_of(udp), [signed_packet(KEY.encode(), "go", 10)])
+        assert [c.args["seq"] for c in await router.wait_for(1)] == [10]
+    finally:
+        await udp.stop()
+    lines = udp_log_lines(caplog)
+    assert not any(r.exc_info for r in caplog.records)
+    assert len([r for r in lines if "bad_mac" in r.getMessage()]) == 1
+
+
+async def test_five_thousand_refused_packets_log_one_line_per_reason_and_interval(
+    router: RecordingRouter, bus: EventBus, clock: Clock, caplog: pytest.LogCaptureFixture
+) -> None:
+    caplog.set_level(logging.DEBUG, logger="feedd")
+    udp = await started(UdpGoBitConfig(port=0, event_interval_s=1.0), router, bus, clock)
+    try:
+        garbage = [b"dance", b"{not json", b'{"cmd": "reset"}', b"x" * 300, b"\xff"]
+        await send(port_of(udp), garbage, repeat=1000)
+        health = await received(udp, 5000)
+        assert health["refused"] == 5000 and router.commands == []
+        assert health["refused_by_reason"] == {"unknown_command": 2000, "malformed": 2000, "oversized": 1000}
+        first = udp_log_lines(caplog)
+        assert len(first) == 3  # one per reason: the clock did not move
+        clock.t += 1.5
+        await send(port_of(udp), [b"dance"])
+        await received(udp, 5001)
+    finally:
+        await udp.stop()
+    later = [r.getMessage() for r in udp_log_lines(caplog)[len(first) :] if "refused" in r.getMessage()]
+    assert later == [
+        "udp refused (unknown_command): 'dance' from 127.0.0.1 [2001 so far] "
+        "(1999 more not logged since the last line)"
+    ]
+    print(f"5000 refused packets: {len(first)} log lines")
+
+
+async def test_an_unexpected_exception_is_one_refusal_not_a_traceback_per_packet(
+    udp: UdpGoBitInput,
+    router: RecordingRouter,
+    caplog: pytest.LogCaptureFixture,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    caplog.set_level(logging.INFO, logger="feedd")
+
+    def broken(payload: bytes) -> GoBitPacket:
+        raise RuntimeError("a bug in the decoder")
+
+    decoder = udp._decoder
+    monkeypatch.setattr(decoder, "decode", broken)
+    await send(port_of(udp), [b"\x01"], repeat=300)
+    health = await received(udp, 300)
+    assert health["refused_by_reason"] == {"internal_error": 300}
+    assert len([r for r in caplog.records if r.exc_info]) == 1  # the first, for whoever fixes it
+    assert len(udp_log_lines(caplog)) <= 3
+    monkeypatch.undo()
+    await send(port_of(udp), [b"\x01"])
+    assert [c.kind for c in await router.wait_for(1)] == [CommandKind.GO]
+
+
+class RefusingRouter(RecordingRouter):
+    """Refuses every command and publishes it as the controller does (so the store sees it)."""
+
+    def __init__(self, bus: EventBus) -> None:
+        super().__init__()
+        self._bus = bus
+
+    async def submit(self, command: Command) -> CommandResult:
+        self.commands.append(command)
+        result = CommandResult(command, False, "idle", "idle", "nothing to cancel", "command_refused")
+        self._bus.publish(EventKind.COMMAND, **result.as_dict())
+        return result
+
+
+async def test_a_flood_of_valid_but_refused_commands_is_bounded_in_the_log_and_the_meal_log(
+    bus: EventBus, clock: Clock, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The report: 960 rows in 2 s from "cancel" datagrams the router refused while idle."""
+    caplog.set_level(logging.INFO, logger="feedd")
+    store = MealLog(tmp_path / "meals.sqlite3", synchronous="OFF")
+    store.attach(bus)
+    router = RefusingRouter(bus)
+    udp = await started(UdpGoBitConfig(port=0, queue_size=1024), router, bus, clock)
+    try:
+        await send(port_of(udp), [b"cancel"], repeat=2000)
+        health = await received(udp, 2000)
+        async with asyncio.timeout(10):
+            while health["commands_refused"] + health["refused"] < 2000:
+                await asyncio.sleep(0.02)
+                health = udp.health()
+        store.flush()
+    finally:
+        await udp.stop()
+        store.close()
+    with sqlite3.connect(tmp_path / "meals.sqlite3") as db:
+        rows = db.execute("SELECT count(*) FROM commands").fetchone()[0]
+        events = db.execute("SELECT count(*) FROM events WHERE kind = 'command'").fetchone()[0]
+    routed = len(router.commands)
+    print(f"{routed} refused commands routed: {rows} command rows, {events} event rows stored")
+    assert routed > 1000
+    assert 1 <= rows <= 5 and events == rows  # one a second, not one a packet
+    refused_lines = [r for r in udp_log_lines(caplog) if "command cancel" in r.getMessage()]
+    assert len(refused_lines) == 1  # the test clock did not move: one line for this command and code
+
+
+def test_reset_over_udp_or_lsl_is_refused_at_config_time() -> None:
+    with pytest.raises(ValidationError) as info:
+        UdpGoBitConfig(commands=["go", "cancel", "reset", "estop"])
+    assert "commands[2]" in str(info.value) and "reset" in str(info.value)
+    with pytest.raises(ValidationError):
+        LslConfig(markers={"go": "go", "r": "reset"})
+    assert UdpGoBitConfig(commands=["go", "estop"]).commands == ["go", "estop"]  # stopping is safe
+
+
+async def test_health_reports_the_granted_buffer_and_the_kernel_drops(
+    router: RecordingRouter, bus: EventBus, clock: Clock
+) -> None:
+    """A tiny buffer and a loop that does not read (blocked by a synchronous send): the kernel drops,
+    and health counts exactly what it dropped."""
+    udp = await started(UdpGoBitConfig(port=0, receive_buffer_bytes=4096), router, bus, clock)
+    try:
+        health = udp.health()
+        assert health["receive_buffer_requested"] == 4096
+        assert health["receive_buffer_bytes"] >= 4096
+        if health["kernel_drops"] is None:
+            pytest.skip("no per-socket drop figure on this system (/proc/net/udp)")
+        assert health["kernel_drops"] == 0
+        sent = 2000
+        subprocess.run(  # noqa: ASYNC221 - blocks the loop on purpose: nothing is read meanwhile
+            [sys.executable, "-c", SENDER, str(port_of(udp)), "", "0", str(sent), b"dance".hex()], check=True
+        )
+        await asyncio.sleep(0.3)
+        health = udp.health()
+    finally:
+        await udp.stop()
+    print(
+        f"buffer {health['receive_buffer_bytes']} B: read {health['received']}, "
+        f"dropped {health['kernel_drops']}"
+    )
+    assert health["kernel_drops"] > 0
+    assert health["received"] + health["kernel_drops"] == sent
+
+
+async def test_a_burst_of_ten_thousand_datagrams_with_the_default_buffer(
+    router: RecordingRouter, bus: EventBus, clock: Clock
+) -> None:
+    udp = await started(UdpGoBitConfig(port=0), router, bus, clock)
+    sent = 10_000
+    try:
+        t0 = time.perf_counter()
+        await send(port_of(udp), [b"dance"], repeat=sent)
+        sending_s = time.perf_counter() - t0
+        last = -1
+        async with asyncio.timeout(20):
+            while udp.health()["received"] != last:
+                last = udp.health()["received"]
+                await asyncio.sleep(0.1)
+        health = udp.health()
+    finally:
+        await udp.stop()
+    print(
+        f"burst: sent {sent} in {sending_s:.2f} s, read {health['received']}, kernel drops "
+        f"{health['kernel_drops']}, buffer granted {health['receive_buffer_bytes']} B "
+        f"(asked {health['receive_buffer_requested']})"
+    )
+    assert health["received"] <= sent
+    if health["kernel_drops"] is not None:
+        assert health["received"] + health["kernel_drops"] <= sent

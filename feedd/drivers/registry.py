@@ -1,27 +1,86 @@
-"""Find a driver by its entry-point name in the group ``feedd.drivers``.
+"""Find a driver by its entry-point name in the group ``feedd.drivers``, and what it declares.
 
 The sim registers itself as ``pybullet``; a hardware plugin installed from another distribution adds
 its own entry point and is chosen the same way, by name in the config.
+
+Each driver also declares, under the same name in the group ``feedd.driver_settings``, a
+``DriverDeclaration``: the pydantic model of its ``[driver.settings]`` table and the number of arm
+joints. A declaration is data in a light module, separate from the factory, so ``feedd check-config``
+validates the driver's table and the joint vectors without importing the driver (PyBullet, a hardware
+SDK) or starting it, and feedd itself never imports sim.
 """
 
 from __future__ import annotations
 
-from importlib.metadata import entry_points
+from dataclasses import dataclass
+from importlib.metadata import EntryPoint, entry_points
 from typing import cast
+
+from pydantic import BaseModel
 
 from feedd.drivers.protocol import DriverFactory
 from feedd.errors import ConfigError
 
 GROUP = "feedd.drivers"
+SETTINGS_GROUP = "feedd.driver_settings"
+
+
+@dataclass(frozen=True)
+class DriverDeclaration:
+    """What a driver states about itself before it runs: checked at config time."""
+
+    settings_model: type[BaseModel]  # validates [driver.settings]; strict, unknown keys refused
+    arm_dof: int  # controlled arm joints: the length of every joint vector in the config (home_joints)
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.settings_model, type) and issubclass(self.settings_model, BaseModel)):
+            raise TypeError("settings_model must be a pydantic model class")
+        if isinstance(self.arm_dof, bool) or not isinstance(self.arm_dof, int) or self.arm_dof < 1:
+            raise TypeError("arm_dof must be a positive integer")
 
 
 def available_drivers() -> list[str]:
     return sorted(ep.name for ep in entry_points(group=GROUP))
 
 
+def _named(group: str, name: str) -> EntryPoint | None:
+    return next((ep for ep in entry_points(group=group) if ep.name == name), None)
+
+
+def _unknown_driver(name: str) -> ConfigError:
+    known = ", ".join(available_drivers()) or "none installed"
+    return ConfigError(f"driver.name: no driver called {name!r} (available: {known})")
+
+
 def load_driver_factory(name: str) -> DriverFactory:
-    matches = [ep for ep in entry_points(group=GROUP) if ep.name == name]
-    if not matches:
-        known = ", ".join(available_drivers()) or "none installed"
-        raise ConfigError(f"driver.name: no driver called {name!r} (available: {known})")
-    return cast(DriverFactory, matches[0].load())
+    entry = _named(GROUP, name)
+    if entry is None:
+        raise _unknown_driver(name)
+    return cast(DriverFactory, entry.load())
+
+
+def load_driver_declaration(name: str) -> DriverDeclaration:
+    """The declaration of driver ``name``; ConfigError (naming driver.name) if there is none.
+
+    A driver without one is refused rather than trusted: its table and the joint vectors could then
+    only fail once the arm is powered.
+    """
+    if _named(GROUP, name) is None:
+        raise _unknown_driver(name)
+    entry = _named(SETTINGS_GROUP, name)
+    if entry is None:
+        raise ConfigError(
+            f"driver.name: driver {name!r} declares no settings (entry point {name} in the group "
+            f"{SETTINGS_GROUP}), so driver.settings and poses.home_joints cannot be checked"
+        )
+    try:
+        declaration = entry.load()
+    except Exception as err:  # a broken plugin is a config problem, not a traceback
+        raise ConfigError(
+            f"driver.name: the declaration of driver {name!r} cannot be loaded: {err}"
+        ) from None
+    if not isinstance(declaration, DriverDeclaration):
+        raise ConfigError(
+            f"driver.name: {entry.value} is a {type(declaration).__name__}, not a DriverDeclaration"
+        )
+    return declaration

@@ -23,6 +23,7 @@ class CommandQueue:
         self._health = health
         self._queue: asyncio.Queue[Command] = asyncio.Queue(maxsize)
         self._task: asyncio.Task[None] | None = None
+        self.router_errors = 0  # the first is logged with its traceback, all are counted in health
 
     def start(self) -> None:
         if self._task is None:
@@ -50,7 +51,10 @@ class CommandQueue:
             command = await self._queue.get()
             try:
                 result = await self._router.submit(command)
-            except Exception:  # a broken router must not stop the input
-                log.exception("%s: router failed on %s", self._health.name, command.kind.value)
+            except Exception as exc:  # a broken router must not stop the input, nor log per packet
+                self.router_errors += 1
+                if self.router_errors == 1:
+                    log.exception("%s: router failed on %s", self._health.name, command.kind.value)
+                self._health.refuse("internal_error", f"router failed on {command.kind.value}: {exc!r}")
                 continue
             self._health.routed(result)

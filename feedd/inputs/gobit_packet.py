@@ -7,6 +7,9 @@ Accepted without a key:
   - JSON ``{"cmd": "go", "seq": 12}`` (seq optional, a non-negative integer).
 With a shared key only signed JSON is accepted: ``{"cmd": "go", "seq": 12, "mac": "<hex>"}`` where
 mac = HMAC-SHA256(key, "go|12"), and seq must be larger than every seq accepted before (replays refused).
+
+The mac is compared as bytes: JSON escapes can put any character in a string (``"\u00e9"``), and
+hmac.compare_digest refuses a str with non-ASCII characters by raising, so such a mac is bad_mac here.
 """
 
 from __future__ import annotations
@@ -84,7 +87,12 @@ class GoBitDecoder:
         mac = fields.get("mac")
         if not isinstance(mac, str):
             return PacketRefusal("unauthenticated", "no mac")
-        if not hmac.compare_digest(mac.lower(), sign(self._key, str(fields["cmd"]), packet.seq)):
+        try:
+            mac_bytes = mac.lower().encode("ascii")
+        except UnicodeEncodeError:
+            return PacketRefusal("bad_mac", f"seq {packet.seq}: mac is not ASCII hex")
+        expected = sign(self._key, str(fields["cmd"]), packet.seq).encode("ascii")
+        if not hmac.compare_digest(mac_bytes, expected):
             return PacketRefusal("bad_mac", f"seq {packet.seq}")
         # Checked after the mac so that a forged packet cannot raise the floor and lock the sender out.
         if self.last_seq is not None and packet.seq <= self.last_seq:
@@ -131,6 +139,8 @@ def _json_object(text: str) -> dict[str, object] | PacketRefusal:
         return PacketRefusal("malformed", f"bad JSON: {exc.msg}")
     except RecursionError:
         return PacketRefusal("malformed", "JSON nested too deeply")
+    except ValueError as exc:  # e.g. an integer of more digits than Python converts
+        return PacketRefusal("malformed", f"bad JSON: {str(exc)[:64]}")
     if not isinstance(fields, dict):
         return PacketRefusal("malformed", "JSON is not an object")
     return fields

@@ -1,7 +1,9 @@
 """What every input adapter reports: listening, last packet, counts accepted and refused by reason.
 
 Refusals are counted one by one but published and logged at most once per reason and interval, so a
-flood of garbage shows up as a growing count rather than as a flood of events and log lines.
+flood of garbage shows up as a growing count rather than as a flood of events and log lines; each line
+says how many were not shown since the last one. Commands the router refuses (a valid "cancel" sent
+500 times a second while idle) are logged the same way, per command and refusal code.
 """
 
 from __future__ import annotations
@@ -17,6 +19,38 @@ from feedd.events import EventBus, EventKind
 log = logging.getLogger("feedd.inputs")
 
 
+class RateLimitedLog:
+    """At most one line per key and interval; the next line says how many were held back meanwhile."""
+
+    def __init__(self, logger: logging.Logger, now: Callable[[], float], interval_s: float) -> None:
+        self._log = logger
+        self._now = now
+        self._interval_s = interval_s
+        self._last: dict[str, float] = {}
+        self.suppressed: Counter[str] = Counter()
+
+    def due(self, key: str) -> int | None:
+        """None when a line for ``key`` was written less than the interval ago (it is counted as held
+        back); otherwise the number held back since the last line, and the interval starts again."""
+        now = self._now()
+        last = self._last.get(key)
+        if last is not None and 0.0 <= now - last < self._interval_s:
+            self.suppressed[key] += 1
+            return None
+        self._last[key] = now
+        return self.suppressed.pop(key, 0)
+
+    def log(self, level: int, key: str, message: str, *args: object) -> bool:
+        held_back = self.due(key)
+        if held_back is None:
+            return False
+        if held_back:
+            message += " (%d more not logged since the last line)"
+            args = (*args, held_back)
+        self._log.log(level, message, *args)
+        return True
+
+
 class InputHealth:
     def __init__(
         self, name: str, bus: EventBus, now: Callable[[], float], *, event_interval_s: float = 1.0
@@ -24,7 +58,6 @@ class InputHealth:
         self.name = name
         self._bus = bus
         self._now = now
-        self._event_interval_s = event_interval_s
         self.listening = False
         self.detail = ""
         self.last_packet: float | None = None
@@ -35,7 +68,8 @@ class InputHealth:
         self.refused_by_reason: Counter[str] = Counter()
         self.commands_taken = 0
         self.commands_refused = 0
-        self._last_refusal_report: dict[str, float] = {}
+        self._refusal_log = RateLimitedLog(log, now, event_interval_s)
+        self._routed_log = RateLimitedLog(log, now, event_interval_s)
 
     @property
     def refused(self) -> int:
@@ -47,14 +81,17 @@ class InputHealth:
 
     def refuse(self, reason: str, detail: str = "") -> None:
         self.refused_by_reason[reason] += 1
-        now = self._now()
-        last = self._last_refusal_report.get(reason)
-        if last is not None and now - last < self._event_interval_s:
+        # One gate for the log line and the event: a flood costs a counter increment per packet.
+        if not self._refusal_log.log(
+            logging.WARNING,
+            reason,
+            "%s refused (%s): %s [%d so far]",
+            self.name,
+            reason,
+            detail[:200],
+            self.refused_by_reason[reason],
+        ):
             return
-        self._last_refusal_report[reason] = now
-        log.warning(
-            "%s refused (%s): %s [%d so far]", self.name, reason, detail, self.refused_by_reason[reason]
-        )
         self._bus.publish(
             EventKind.INPUT,
             input=self.name,
@@ -78,21 +115,23 @@ class InputHealth:
         )
 
     def routed(self, result: CommandResult) -> None:
-        """Audit: every command is logged with its source and what the router made of it."""
-        if result.accepted:
-            self.commands_taken += 1
-        else:
-            self.commands_refused += 1
-        log.info(
-            "%s command %s from %s %s: %s -> %s %s",
+        """Audit: every command taken is logged with its source and what the router made of it; refused
+        ones once per command, code and interval (with the count held back)."""
+        args = (
             self.name,
             result.command.kind.value,
             result.command.source.value,
-            "taken" if result.accepted else "refused",
             result.state_before,
             result.state_after,
             result.reason,
         )
+        if result.accepted:
+            self.commands_taken += 1
+            log.info("%s command %s from %s taken: %s -> %s %s", *args)
+            return
+        self.commands_refused += 1
+        key = f"{result.command.kind.value}:{result.code}"
+        self._routed_log.log(logging.INFO, key, "%s command %s from %s refused: %s -> %s %s", *args)
 
     def set_listening(self, listening: bool, detail: str = "") -> None:
         self.listening = listening

@@ -14,8 +14,23 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, SecretStr, field_validator, model_validator
 
 from feedd.commands import CommandKind
+from feedd.config_problems import is_loopback_host, raise_problems
 
-_STRICT = ConfigDict(extra="forbid", strict=True)
+# allow_inf_nan=False: an infinite or NaN duration or bound disables the check it sets.
+_STRICT = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+# Commands that no network input may carry: reset clears a latched e-stop, so it is a caregiver's act
+# at the dashboard or API, never one datagram or marker (estop stays allowed: stopping is always safe).
+NETWORK_FORBIDDEN_COMMANDS = frozenset({CommandKind.RESET})
+
+
+def _network_command_problems(kinds: list[tuple[str, str]]) -> list[tuple[str, str]]:
+    return [
+        (path, f"{kind!r} may not come from a network input: only a caregiver clears an e-stop")
+        for path, kind in kinds
+        if kind in NETWORK_FORBIDDEN_COMMANDS
+    ]
+
+
 SwitchRole = Literal["main", "choose", "deliver"]
 
 
@@ -94,7 +109,9 @@ class UdpGoBitConfig(BaseModel):
     )
     commands: list[str] = Field(
         default_factory=lambda: ["go", "cancel", "pause", "resume", "skip"],
-        description="Command kinds a packet may carry. Not estop/reset: those belong to a caregiver.",
+        description="Command kinds a packet may carry. reset is refused (one datagram must not clear an "
+        "e-stop); estop may be added (stopping is always safe), off by default as a spoofed stop still "
+        "interrupts the meal.",
     )
     guard: GoGuardConfig = Field(
         default_factory=GoGuardConfig, description="Refractory time and k-of-n confirmation of go."
@@ -111,6 +128,14 @@ class UdpGoBitConfig(BaseModel):
         ge=0.0,
         description="s. At most one refused-packet event and log line per reason in this interval (the "
         "counts still count every packet), so a flood cannot flood the bus or the log.",
+    )
+    receive_buffer_bytes: int = Field(
+        default=4 * 1024 * 1024,
+        ge=4096,
+        le=256 * 1024 * 1024,
+        description="bytes. Kernel receive buffer asked for the socket, so a burst waits there instead of "
+        "being dropped (a real go-bit among them). Linux grants at most net.core.rmem_max unless feedd "
+        "may force it (root); health shows what was granted and the kernel's drop count.",
     )
 
     @field_validator("allowed_sources")
@@ -139,6 +164,20 @@ class UdpGoBitConfig(BaseModel):
         if value is not None and len(value.get_secret_value()) < 16:
             raise ValueError("shared_key must be at least 16 characters")
         return value
+
+    @model_validator(mode="after")
+    def _safe_exposure(self) -> UdpGoBitConfig:
+        problems = _network_command_problems([(f"commands[{i}]", c) for i, c in enumerate(self.commands)])
+        if self.enabled and self.shared_key is None and not is_loopback_host(self.bind_address):
+            problems.append(
+                (
+                    "shared_key",
+                    f"required when bind_address ({self.bind_address}) is off loopback: anyone on the "
+                    "network could send go (the API refuses the same exposure without tokens)",
+                )
+            )
+        raise_problems(problems)
+        return self
 
 
 class SpeechConfig(BaseModel):
@@ -189,6 +228,74 @@ class SpeechConfig(BaseModel):
         le=60.0,
         description="s. Longer audio is refused without decoding: a command is a few seconds, and it "
         "bounds the time one utterance can hold the recogniser.",
+    )
+    max_wake_cost: float = Field(
+        default=2.5,
+        ge=0.0,
+        description="per-frame acoustic cost of the wake word above a free phone loop on the same frames. "
+        "Above it, the wake word was not said (talk forced into 'robot'). Fitted on the fit voices only by "
+        "bench/bench_speech.py --fit; lower refuses more real commands, higher lets more talk through.",
+    )
+    max_word_cost: float = Field(
+        default=4.0,
+        ge=0.0,
+        description="per-frame cost (as max_wake_cost) of the worst recognised word. Above it the "
+        "recognition is refused as unsure. Fitted by bench/bench_speech.py --fit.",
+    )
+    max_mean_cost: float = Field(
+        default=2.5,
+        ge=0.0,
+        description="per-frame cost (as max_wake_cost) of the words after the wake word, averaged over "
+        "their frames. Talk forced into a command has several poor words, a command heard right one at "
+        "most. Fitted by bench/bench_speech.py --fit.",
+    )
+    stop_margin: float = Field(
+        default=0.0,
+        ge=0.0,
+        description="per-frame cost. A motion command heard is decoded again against only the stop words; "
+        "if that reading costs less than this much more, the recogniser hesitated and the stop wins.",
+    )
+    motion_margin: float = Field(
+        default=0.6,
+        ge=0.0,
+        description="per-frame cost. A motion command whose stop reading costs less than this much more "
+        "(but not so little that the stop wins) is refused as unsure: it moves only when it clearly beats "
+        "every stop word. Fitted by bench/bench_speech.py --fit.",
+    )
+    no_margin: float = Field(
+        default=0.1,
+        ge=0.0,
+        description="per-frame cost. As motion_margin, for a reading of the audio as 'no' ('robot no' "
+        "sounds like 'robot go'). Fitted by bench/bench_speech.py --fit.",
+    )
+    max_unexplained_phones: float = Field(
+        default=0.2,
+        ge=0.0,
+        le=1.0,
+        description="fraction. As max_unexplained_speech, with speech found by the phone loop (any frame "
+        "it does not hear as silence) in place of loudness, which finds no speech in babble noise.",
+    )
+    confirm_motion: bool = Field(
+        default=True,
+        description="A spoken command that starts a motion (go, feed, give, drink, open, resume) is read "
+        "back and taken only after a 'yes' (spoken, within confirm_window_s) or a confirm from the "
+        "dashboard. Off only where a caregiver watches and the wrong motion is harmless (docs/inputs.md).",
+    )
+    confirm_window_s: float = Field(
+        default=6.0,
+        gt=0.0,
+        le=60.0,
+        description="s. How long a read-back waits for its yes; then it is dropped and nothing moves.",
+    )
+    read_back_voice: str = Field(
+        default="",
+        max_length=64,
+        pattern=r"^[A-Za-z0-9_+-]*$",
+        description="espeak-ng voice (e.g. 'en-us') that speaks the read-back on the speaker; empty: "
+        "shown on the dashboard only. Needs espeak-ng.",
+    )
+    history: int = Field(
+        default=20, ge=1, le=500, description="How many recognition results the status keeps."
     )
 
     @field_validator("person_facing")
@@ -285,6 +392,7 @@ class LslConfig(BaseModel):
     def _kinds_known(cls, value: dict[str, str]) -> dict[str, str]:
         for kind in value.values():
             CommandKind(kind)
+        raise_problems(_network_command_problems([(marker, kind) for marker, kind in value.items()]))
         return value
 
 
