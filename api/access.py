@@ -10,12 +10,12 @@ able to stop it.
 from __future__ import annotations
 
 import hmac
-import ipaddress
 from dataclasses import dataclass
 from enum import IntEnum
 
 from api.errors import ApiError
 from feedd.config import ApiConfig
+from feedd.config_problems import is_loopback_host
 from feedd.errors import ConfigError
 
 TOKEN_QUERY_PARAM = "token"  # browsers cannot set headers on a WebSocket or an <img> stream
@@ -27,13 +27,8 @@ class Role(IntEnum):
     OPERATOR = 2
 
 
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False  # a host name other than localhost may resolve anywhere
+# One rule for "only this machine can reach it", shared with the config's checks.
+is_loopback = is_loopback_host
 
 
 def check_bind(api: ApiConfig) -> None:

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import asyncio
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
+from typing import Any
 
 from fastapi import FastAPI, Request, Response
 from fastapi.middleware.cors import CORSMiddleware
@@ -18,6 +20,7 @@ import feedd
 from api.access import Access
 from api.context import ApiContext
 from api.daemon_surface import ServedDaemon
+from api.edge import EdgeGuard, EdgeRules, document_edge
 from api.errors import install_error_handlers
 from api.metrics import FeeddMetrics
 from api.routes import cameras, commands, inputs, meals, metrics, settings, status
@@ -45,6 +48,20 @@ def _swagger_assets() -> Path | None:
     return path if (path / "swagger-ui-bundle.js").exists() else None
 
 
+def _document_edge(app: FastAPI) -> None:
+    """The schema lists the edge's answers (403, 408, 413, 415) on every operation."""
+    build = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            schema = build()
+            document_edge(schema)
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+
+
 def create_app(daemon: ServedDaemon) -> FastAPI:
     """The API of a started daemon. Serving it (``serve_api``) also ends its streams on shutdown."""
     ctx = ApiContext(
@@ -57,6 +74,9 @@ def create_app(daemon: ServedDaemon) -> FastAPI:
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
         ctx.metrics.start()
+        # Building the OpenAPI schema takes about 0.1 s of pure Python; done on the first /openapi.json
+        # (the dashboard's settings form asks for it) it stalled the control loop past the watchdog.
+        await asyncio.to_thread(_app.openapi)
         profile = await ctx.settings.apply_active_at_start()
         if profile:
             log.info("settings of profile %r in force", profile)
@@ -96,6 +116,15 @@ def create_app(daemon: ServedDaemon) -> FastAPI:
             response.headers.setdefault("Content-Security-Policy", CSP)
         response.headers.setdefault("X-Content-Type-Options", "nosniff")
         return response
+
+    # Outermost: Host, Origin, token, Content-Type and body size are checked before anything else runs.
+    app.add_middleware(
+        EdgeGuard,
+        rules=EdgeRules.from_config(daemon.config.api, ctx.access),
+        access=ctx.access,
+        metrics=ctx.metrics,
+    )
+    _document_edge(app)
 
     for module in (status, commands, settings, meals, cameras, inputs):
         app.include_router(module.router, prefix=API_PREFIX)

@@ -29,6 +29,13 @@ _EXTRA_STATUS: dict[str, int] = {
     "forbidden": 403,
     "no_frame": 503,  # the camera has not produced a frame yet
     "method_not_allowed": 405,
+    # refused at the edge (api/edge.py), before any route or body parsing
+    "origin_refused": 403,  # a page of another origin (or a cross-site request without Origin)
+    "host_refused": 403,  # a Host the daemon does not answer to (DNS rebinding)
+    "proxy_needs_tokens": 403,  # a proxied request while no tokens are configured
+    "body_too_large": 413,
+    "unsupported_media_type": 415,
+    "request_timeout": 408,  # the body did not arrive in time
     "internal_error": 500,
 }
 _HTTP_CODES = {401: "unauthorized", 403: "forbidden", 404: "not_found", 405: "method_not_allowed"}
@@ -158,7 +165,10 @@ def error_responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
 
     text = {
         401: "No token, or an unknown one",
-        403: "The token's role may not do this",
+        403: "The token's role may not do this, or a foreign Origin or Host (origin_refused, host_refused)",
+        408: "The body did not arrive in time",
+        413: "The body is larger than this route takes",
+        415: "The Content-Type is not the one this route takes",
         404: "Not found",
         409: "Refused in the current state (the body says why, with a stable code)",
         422: "The request is not valid (the body names the field)",

@@ -112,6 +112,12 @@ class FeeddMetrics:
             "WebSocket clients closed because they fell behind on state events.",
             registry=r,
         )
+        self.api_refusals = Counter(
+            "feedd_api_refusals",
+            "Requests refused at the API's edge before any route ran (origin, host, auth, type, size).",
+            ["code"],
+            registry=r,
+        )
         r.register(_ControllerCollector(daemon))
         self._state_since: tuple[str, float] | None = None
         self._detach: Callable[[], None] | None = None

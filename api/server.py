@@ -20,6 +20,7 @@ from api.access import check_bind
 from api.app import create_app
 from api.context import ApiContext
 from api.daemon_surface import ServedDaemon
+from api.edge import server_options
 from feedd.config import Config
 from feedd.errors import FeeddError
 
@@ -52,6 +53,7 @@ class ApiServer:
             timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S,
             ws_ping_interval=10.0,
             ws_ping_timeout=10.0,
+            **server_options(),  # header size, head deadline, keep-alive, WebSocket frame size
         )
         self._server = _Server(config)
         self._task: asyncio.Task[None] | None = None

@@ -36,6 +36,7 @@ from feedd.events import Event, EventKind
 
 pytestmark = [pytest.mark.sim, pytest.mark.asyncio(loop_scope="module")]
 
+JSON = {"Content-Type": "application/json"}  # every POST says it is JSON, even without a body
 BITE_WAIT_S = 200.0  # a safety net for a stuck run (below pytest-timeout), not a timing assertion
 
 
@@ -141,12 +142,12 @@ async def open_stalled_websocket(port: int) -> socket.socket:
 
 async def test_commands_the_state_does_not_take_answer_409_with_reason(live: Live) -> None:
     async with live.http() as http:
-        go = await http.post("/api/v1/commands/go")
+        go = await http.post("/api/v1/commands/go", headers=JSON)
         assert go.status_code == 409
         assert go.json()["code"] == "command_refused" and "start a meal" in go.json()["message"]
-        reset = await http.post("/api/v1/commands/reset")
+        reset = await http.post("/api/v1/commands/reset", headers=JSON)
         assert reset.status_code == 409 and reset.json()["result"]["state_after"] == "idle"
-        drink = await http.post("/api/v1/commands/drink")
+        drink = await http.post("/api/v1/commands/drink", headers=JSON)
         assert drink.status_code == 409 and drink.json()["code"] == "not_available"
         assert (await http.post("/api/v1/commands/go", json={"args": "now"})).status_code == 422
         bad = await http.patch("/api/v1/settings", json={"speed_near_mps": 0.2, "speed_far_mps": 0.1})
@@ -162,10 +163,20 @@ async def test_a_transcript_and_a_switch_press_over_http_reach_the_router(live: 
         assert unclear.status_code == 200
         assert unclear.json()["understood"] is False and unclear.json()["reason"]
         assert (await http.post("/api/v1/speech/transcript", json={"text": ""})).status_code == 422
+        # A motion read back: nothing reaches the router until it is confirmed (confirm_motion is on).
         spoken = await http.post("/api/v1/speech/transcript", json={"text": "next please"})
-        command = spoken.json()["command"]
+        assert spoken.json()["decision"] == "pending" and spoken.json()["command"] is None
+        assert spoken.json()["pending"]["command"] == "go"
+        status = (await http.get("/api/v1/status")).json()
+        assert status["health"]["inputs"]["speech"]["pending"]["command"]["command"] == "go"
+        confirmed = await http.post("/api/v1/speech/confirm", json={"accept": True})
+        command = confirmed.json()["command"]
         assert command["command"] == "go" and command["source"] == "speech"
         assert command["accepted"] is False and "start a meal" in command["reason"]
+        nothing = await http.post("/api/v1/speech/confirm", json={"accept": True})
+        assert nothing.json()["decision"] == "refused" and nothing.json()["command"] is None
+        recent = (await http.get("/api/v1/status")).json()["health"]["inputs"]["speech"]["recent"]
+        assert [e["decision"] for e in recent][-3:] == ["pending", "confirmed", "refused"]
         assert (await http.post("/api/v1/switch/press", json={"switch": "main"})).status_code == 200
         await live.daemon.controller.timers.sleep(0.2)  # a short press, in clock time
         released = await http.post("/api/v1/switch/release", json={"switch": "main"})
@@ -188,7 +199,8 @@ async def test_a_spoken_wav_over_http_is_recognised_into_a_command(live: Live, t
         heard = await http.post("/api/v1/speech/audio", content=wav.read_bytes(), headers=WAV)
     assert heard.status_code == 200, heard.text
     assert heard.json()["understood"] is True, heard.json()
-    assert heard.json()["command"]["command"] == "go" and heard.json()["command"]["source"] == "speech"
+    assert heard.json()["decision"] == "pending", heard.json()  # read back, waiting for a yes
+    assert heard.json()["pending"]["command"] == "go"
 
 
 async def flood_telemetry(live: Live, count: int = 4000, size: int = 2000) -> None:
@@ -308,8 +320,8 @@ async def test_real_camera_frames_as_jpeg(live: Live) -> None:
 
 async def test_estop_while_moving_latches_until_reset(live: Live) -> None:
     async with live.http() as http:
-        assert (await http.post("/api/v1/commands/go")).status_code == 200
-        stop = await http.post("/api/v1/commands/estop")
+        assert (await http.post("/api/v1/commands/go", headers=JSON)).status_code == 200
+        stop = await http.post("/api/v1/commands/estop", headers=JSON)
         assert stop.status_code == 200 and stop.json()["accepted"] is True
         for _ in range(100):
             status = (await http.get("/api/v1/status")).json()
@@ -317,14 +329,16 @@ async def test_estop_while_moving_latches_until_reset(live: Live) -> None:
                 break
             await asyncio.sleep(0.05)
         assert status["estopped"] is True and status["moving"] is False
-        refused = await http.post("/api/v1/commands/go")
+        refused = await http.post("/api/v1/commands/go", headers=JSON)
         assert refused.status_code == 409 and "reset" in refused.json()["message"]
-        assert (await http.post("/api/v1/commands/estop")).status_code == 200  # taken again, still latched
-        assert (await http.post("/api/v1/commands/reset")).json()["state_after"] == "idle"
+        assert (
+            await http.post("/api/v1/commands/estop", headers=JSON)
+        ).status_code == 200  # taken again, still latched
+        assert (await http.post("/api/v1/commands/reset", headers=JSON)).json()["state_after"] == "idle"
         # settings change again once nothing moves, and a profile switch applies them
         assert (
             await http.put("/api/v1/profiles/slow", json={"settings": {"speed_far_mps": 0.2}})
         ).status_code == 200
-        switched = await http.post("/api/v1/profiles/slow/activate")
+        switched = await http.post("/api/v1/profiles/slow/activate", headers=JSON)
         assert switched.status_code == 200 and switched.json()["profile"] == "slow"
     assert live.daemon.controller.settings.speed_far_mps == 0.2

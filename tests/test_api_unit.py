@@ -31,6 +31,10 @@ from feedd.events import EventBus, EventKind
 from feedd.meal.machine import DESCRIPTIONS, MOVING, State, refusal_reason
 from feedd.store import MealLog
 
+# Every POST says it is JSON, even without a body: the API refuses any other (415), so a web page
+# of another origin cannot send one without a CORS preflight.
+JSON = {"Content-Type": "application/json"}
+
 
 class FakeClock:
     def __init__(self) -> None:
@@ -282,7 +286,7 @@ async def test_status_says_state_what_it_waits_for_and_health(served: Served) ->
 
 async def test_commands_taken_and_refused_with_reason_and_stable_code(served: Served) -> None:
     async with served.client() as http:
-        refused = await http.post("/api/v1/commands/go")
+        refused = await http.post("/api/v1/commands/go", headers=JSON)
         assert refused.status_code == 409
         body = refused.json()
         assert body["code"] == "command_refused"
@@ -292,14 +296,14 @@ async def test_commands_taken_and_refused_with_reason_and_stable_code(served: Se
         taken = await http.post("/api/v1/commands/start_meal", json={"args": {"food": "rice"}})
         assert taken.status_code == 200, taken.text
         assert taken.json()["accepted"] is True and taken.json()["source"] == "http"
-        assert (await http.post("/api/v1/commands/go")).json()["state_after"] == "acquiring"
+        assert (await http.post("/api/v1/commands/go", headers=JSON)).json()["state_after"] == "acquiring"
 
         # e-stop is taken whatever the state, and only reset leaves it
-        stop = await http.post("/api/v1/commands/estop")
+        stop = await http.post("/api/v1/commands/estop", headers=JSON)
         assert stop.status_code == 200 and stop.json()["state_after"] == "estopped"
-        again = await http.post("/api/v1/commands/go")
+        again = await http.post("/api/v1/commands/go", headers=JSON)
         assert again.status_code == 409 and "reset" in again.json()["message"]
-        assert (await http.post("/api/v1/commands/reset")).json()["state_after"] == "idle"
+        assert (await http.post("/api/v1/commands/reset", headers=JSON)).json()["state_after"] == "idle"
 
 
 @pytest.mark.parametrize(
@@ -318,7 +322,7 @@ async def test_bad_command_requests_answer_422(
         if content is not None:
             r = await http.post(path, content=content, headers={"Content-Type": "application/json"})
         else:
-            r = await http.post(path, json=body) if body is not None else await http.post(path)
+            r = await http.post(path, json=body) if body is not None else await http.post(path, headers=JSON)
     assert r.status_code == 422, r.text
     assert r.json()["code"] == "bad_input" and r.json()["details"]
     assert served.daemon.controller.state is State.IDLE
@@ -357,13 +361,13 @@ async def test_settings_bounds_units_and_strictness(served: Served) -> None:
 
 async def test_settings_locked_while_moving(served: Served) -> None:
     async with served.client() as http:
-        await http.post("/api/v1/commands/start_meal")
-        await http.post("/api/v1/commands/go")
+        await http.post("/api/v1/commands/start_meal", headers=JSON)
+        await http.post("/api/v1/commands/go", headers=JSON)
         assert (await http.get("/api/v1/settings")).json()["locked"] is True
         r = await http.patch("/api/v1/settings", json={"max_rescoops": 1})
         assert r.status_code == 409 and r.json()["code"] == "robot_moving"
         await http.put("/api/v1/profiles/bed", json={"settings": {"max_rescoops": 1}})
-        r = await http.post("/api/v1/profiles/bed/activate")
+        r = await http.post("/api/v1/profiles/bed/activate", headers=JSON)
         assert r.status_code == 409 and r.json()["code"] == "robot_moving"
     assert served.daemon.controller.settings.max_rescoops == 3
 
@@ -381,14 +385,14 @@ async def test_profiles_create_switch_delete_and_persist(served: Served, tmp_pat
         names = [p["name"] for p in (await http.get("/api/v1/profiles")).json()["items"]]
         assert names == ["bed", "seated"]
 
-        act = await http.post("/api/v1/profiles/seated/activate")
+        act = await http.post("/api/v1/profiles/seated/activate", headers=JSON)
         assert act.status_code == 200 and act.json()["profile"] == "seated"
         assert served.daemon.controller.settings.speed_far_mps == 0.1
         # a change while a profile is active is saved to it
         await http.patch("/api/v1/settings", json={"max_rescoops": 5})
         assert (await http.get("/api/v1/profiles/seated")).json()["settings"]["max_rescoops"] == 5
         assert (await http.get("/api/v1/status")).json()["profile"] == "seated"
-        assert (await http.post("/api/v1/profiles/nobody/activate")).status_code == 404
+        assert (await http.post("/api/v1/profiles/nobody/activate", headers=JSON)).status_code == 404
 
         assert (await http.delete("/api/v1/profiles/bed")).status_code == 204
         assert (await http.delete("/api/v1/profiles/bed")).status_code == 404
@@ -406,7 +410,7 @@ async def test_active_profile_is_applied_when_the_api_starts(served_factory: Any
     first = await served_factory()
     async with first.client() as http:
         await http.put("/api/v1/profiles/bed", json={"settings": {"autonomy": "step", "max_rescoops": 7}})
-        await http.post("/api/v1/profiles/bed/activate")
+        await http.post("/api/v1/profiles/bed/activate", headers=JSON)
     # a new daemon on the same data (a restart): the active profile is in force again
     daemon = FakeDaemon(first.daemon.config, first.daemon.store.path.parent)
     server = ApiServer(create_app(daemon), "127.0.0.1", 0)
@@ -425,11 +429,11 @@ async def test_meals_and_bites_from_the_log_with_paging(served: Served) -> None:
     controller = served.daemon.controller
     async with served.client() as http:
         for meal in range(3):
-            await http.post("/api/v1/commands/start_meal")
+            await http.post("/api/v1/commands/start_meal", headers=JSON)
             for bite in range(meal + 1):
-                await http.post("/api/v1/commands/go")
+                await http.post("/api/v1/commands/go", headers=JSON)
                 controller.finish_bite(grams=4.0 + bite, rescoops=bite % 2)
-            await http.post("/api/v1/commands/end_meal")
+            await http.post("/api/v1/commands/end_meal", headers=JSON)
         await asyncio.to_thread(served.daemon.store.flush)
         first = (await http.get("/api/v1/meals", params={"limit": 2})).json()
         assert [m["id"] for m in first["items"]] == ["meal-3", "meal-2"] and first["next_offset"] == 2
@@ -459,15 +463,15 @@ async def test_roles_and_tokens_on_rest(served_factory: Any) -> None:
         assert (await served.client("wrong").get("/api/v1/status")).status_code == 401
         assert (await viewer.get("/api/v1/status")).status_code == 200
         assert (await anon.get("/api/v1/status", params={"token": "view-secret"})).status_code == 200
-        r = await viewer.post("/api/v1/commands/start_meal")
+        r = await viewer.post("/api/v1/commands/start_meal", headers=JSON)
         assert r.status_code == 403 and r.json()["code"] == "forbidden"
         assert (await viewer.patch("/api/v1/settings", json={"max_rescoops": 1})).status_code == 403
         assert served.daemon.controller.meal_id is None
         # a viewer may stop the robot, and only an operator may reset it
-        assert (await viewer.post("/api/v1/commands/estop")).status_code == 200
-        assert (await viewer.post("/api/v1/commands/reset")).status_code == 403
-        assert (await op.post("/api/v1/commands/reset")).status_code == 200
-        assert (await anon.post("/api/v1/commands/estop")).status_code == 401
+        assert (await viewer.post("/api/v1/commands/estop", headers=JSON)).status_code == 200
+        assert (await viewer.post("/api/v1/commands/reset", headers=JSON)).status_code == 403
+        assert (await op.post("/api/v1/commands/reset", headers=JSON)).status_code == 200
+        assert (await anon.post("/api/v1/commands/estop", headers=JSON)).status_code == 401
         assert (await anon.get("/metrics")).status_code == 401
         assert (await viewer.get("/metrics")).status_code == 200
         # the dashboard itself is static and needs no token (it asks for one)
@@ -495,7 +499,7 @@ async def test_roles_and_tokens_on_the_websocket(served_factory: Any) -> None:
 def test_a_reachable_bind_without_tokens_refuses_to_start(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="without tokens"):
         check_bind(make_config(tmp_path, host="0.0.0.0").api)
-    check_bind(make_config(tmp_path, host="0.0.0.0", operator_tokens=["t"]).api)
+    check_bind(make_config(tmp_path, host="0.0.0.0", operator_tokens=["op-secret-of-16-chars"]).api)
     check_bind(make_config(tmp_path, host="::1").api)
 
 
@@ -561,7 +565,7 @@ async def test_websocket_snapshot_events_in_order_and_commands(served: Served) -
         await ws.send(json.dumps({"type": "command", "command": "reset", "ref": 9}))
         error = await _next_of(ws, {"error"})
         async with served.client() as http:
-            rest = (await http.post("/api/v1/commands/reset")).json()
+            rest = (await http.post("/api/v1/commands/reset", headers=JSON)).json()
         assert {k: error[k] for k in ("code", "message", "status")} == {
             k: rest[k] for k in ("code", "message", "status")
         }
@@ -624,9 +628,9 @@ async def test_mjpeg_stream_sends_each_new_frame(served: Served) -> None:
 
 async def test_metrics_count_commands_and_bites(served: Served) -> None:
     async with served.client() as http:
-        await http.post("/api/v1/commands/go")
-        await http.post("/api/v1/commands/start_meal")
-        await http.post("/api/v1/commands/go")
+        await http.post("/api/v1/commands/go", headers=JSON)
+        await http.post("/api/v1/commands/start_meal", headers=JSON)
+        await http.post("/api/v1/commands/go", headers=JSON)
         served.daemon.controller.finish_bite(grams=4.5, rescoops=2)
         text = (await http.get("/metrics")).text
     assert (

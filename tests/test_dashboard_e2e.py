@@ -47,6 +47,9 @@ def live_config(data_dir: Path, port: int) -> Config:
     data["meal"].update(spoon_threshold=0.99, scoop_speed_factor=1.0, speed_far_mps=0.25, speed_near_mps=0.15)
     data["store"]["data_dir"] = str(data_dir)
     data["api"] = {**data["api"], "host": "127.0.0.1", "port": port}
+    # Playwright's client runs in this test's event loop, beside the daemon: its own work (launching
+    # the browser, decoding screenshots) stalls the loop past 0.1 s, which a real browser never does.
+    data["control"]["watchdog_s"] = 0.5
     return parse_config(data, origin="test")
 
 

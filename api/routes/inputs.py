@@ -29,6 +29,11 @@ class TranscriptBody(BaseModel):
     text: str = Field(min_length=1, max_length=500, description="What the person said, as text.")
 
 
+class ConfirmBody(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    accept: bool = Field(description="true: do the motion that was read back; false: drop it.")
+
+
 class SwitchBody(BaseModel):
     model_config = ConfigDict(extra="forbid")
     switch: Literal["main", "choose", "deliver"] = Field("main", description="Which switch.")
@@ -75,6 +80,23 @@ async def post_audio(request: Request, ctx: Context, _role: Operator) -> dict[st
             outcome = await speech.hear_wav(path)
         except (wave.Error, ValueError, EOFError, OSError) as err:
             raise BadInput(f"not a readable WAV file: {err}") from None
+    return outcome.as_dict()
+
+
+@router.post(
+    "/speech/confirm",
+    summary="Answer the read-back of a spoken motion command (the dashboard's Yes / No)",
+    description="With confirm_motion on, a spoken go, feed, give, drink, open or resume waits for a "
+    "yes: spoken, or this. accept=true submits it (the command's result is in the answer), "
+    "accept=false drops it. With nothing waiting, nothing happens (decision refused, nothing_pending).",
+)
+async def post_speech_confirm(body: ConfirmBody, ctx: Context, _role: Operator) -> dict[str, Any]:
+    speech = ctx.daemon.speech
+    if speech is None:
+        raise CommandRefused(
+            "speech input is turned off ([inputs.speech] enabled = false)", code="not_available"
+        )
+    outcome = await speech.confirm(body.accept, origin="dashboard")
     return outcome.as_dict()
 
 

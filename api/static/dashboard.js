@@ -33,7 +33,10 @@
   }
 
   async function api(method, path, body) {
-    const init = { method, headers: authHeaders(body !== undefined) };
+    // Every POST/PUT/PATCH says it is JSON, with or without a body: the daemon refuses any other
+    // (a cross-origin page cannot send this header without a CORS preflight, which is never granted).
+    const json = body !== undefined || method === "POST" || method === "PUT" || method === "PATCH";
+    const init = { method, headers: authHeaders(json) };
     if (body !== undefined) init.body = JSON.stringify(body);
     const response = await fetch(API + path, init);
     if (response.status === 401) askForToken();
@@ -83,6 +86,7 @@
     const names = {
       go: "Go", pause: "Pause", resume: "Resume", cancel: "Cancel", estop: "E-stop", reset: "Reset",
       start_meal: "Start meal", end_meal: "End meal", skip: "Skip", rescoop: "Scoop again",
+      resume_meal: "Resume meal",
     };
     return names[command] || command;
   }
@@ -171,7 +175,60 @@
     }
     renderBanner();
     renderLock();
+    renderResumable();
+    renderSpeech();
   }
+
+  // A meal the daemon found interrupted (a crash, a power cut): offered, never resumed by itself.
+  function renderResumable() {
+    const meal = status.resumable_meal;
+    const button = $("btn-resume-meal");
+    button.hidden = !meal || Boolean(status.meal);
+    if (meal) {
+      button.textContent = `Resume meal (${meal.food || "food"}, ${meal.bites_taken} bites taken)`;
+    }
+  }
+
+  // What speech heard, and a spoken motion waiting for its yes, so a caregiver can see why it moved or not.
+  function renderSpeech() {
+    const speech = status.health && status.health.inputs && status.health.inputs.speech;
+    const pending = speech && speech.pending;
+    $("confirm-box").hidden = !pending;
+    if (pending) $("confirm-text").textContent = `Heard: ${pending.read_back}`;
+    const recent = (speech && speech.recent) || [];
+    const list = $("heard-list");
+    list.replaceChildren();
+    recent.slice(-6).reverse().forEach((entry) => {
+      const item = document.createElement("li");
+      const heard = document.createElement("span");
+      heard.textContent = `"${entry.heard || entry.transcript || ""}" `;
+      const decision = document.createElement("span");
+      const kind = entry.decision || "";
+      decision.className = "decision " + (["taken", "confirmed"].includes(kind) ? "taken"
+        : kind === "pending" ? "pending" : "refused");
+      const why = entry.reason ? `: ${entry.reason}` : entry.command ? `: ${entry.command}` : "";
+      const confidence = entry.confidence == null ? "" : ` (confidence ${Number(entry.confidence).toFixed(2)})`;
+      decision.textContent = `${kind}${why}${confidence}`;
+      item.append(heard, decision);
+      list.append(item);
+    });
+    $("heard-empty").hidden = recent.length > 0;
+  }
+
+  async function answerReadBack(accept) {
+    try {
+      const outcome = await api("POST", "/speech/confirm", { accept });
+      const result = outcome && outcome.command;
+      if (!accept) say("Dropped: nothing moves", true);
+      else if (result && result.accepted) say(`Confirmed: ${words(result.command)}`, true);
+      else say("Not taken: " + ((result && result.reason) || (outcome && outcome.reason) || "nothing was waiting"));
+    } catch (err) {
+      say("The answer was not taken: " + err.message);
+    }
+    scheduleStatus();
+  }
+  $("confirm-yes").addEventListener("click", () => answerReadBack(true));
+  $("confirm-no").addEventListener("click", () => answerReadBack(false));
 
   function renderBanner() {
     const banner = $("banner");
@@ -566,6 +623,7 @@
       case "perception": onPerception(data); break;
       case "settings": settings = data.settings; fillSettings(); scheduleStatus(); break;
       case "fault": scheduleStatus(); break;
+      case "speech": scheduleStatus(); break;
       default: break;
     }
   }
