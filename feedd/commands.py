@@ -25,6 +25,7 @@ class CommandKind(StrEnum):
     ESTOP = "estop"
     RESET = "reset"
     END_MEAL = "end_meal"
+    RESUME_MEAL = "resume_meal"  # reopen the meal a crash interrupted (same meal, bites count on)
     # Richer commands of the flows that join the feed flow (drink, give) and of speech.
     FEED = "feed"
     DRINK = "drink"

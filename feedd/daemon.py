@@ -80,10 +80,16 @@ class Daemon:
         truth = self._driver.truth
         probe = TruthProbe(truth, self._driver.arm) if truth is not None else None
         self._controller = MealController(
-            self._driver, cfg, self._bus, lockstep=not cfg.driver.realtime, probe=probe
+            self._driver,
+            cfg,
+            self._bus,
+            lockstep=not cfg.driver.realtime,
+            probe=probe,
+            resumable=self._store.resumable_meal(),  # the meal a crash cut short, offered for resuming
         )
-        await self._controller.start()
+        await self._controller.start(arm_watchdog=False)
         await self._start_inputs()
+        self._controller.arm_watchdog()  # nothing could ask for motion before the inputs were up
         log.info("feedd started: driver %s, data in %s", cfg.driver.name, self.data_dir)
 
     @property

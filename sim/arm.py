@@ -3,6 +3,9 @@
 ``ArmSlots`` is the only thing the two sides share: the controller writes a joint target and a
 gripper width and reads the latest joint state; the physics thread does the opposite, each
 substep. ``halt`` needs no lock (two attribute writes) so it is safe from any thread.
+
+``CommandWatchdog`` is the driver's own guard against a silent controller: a thread of its own that
+halts the arm when no command or heartbeat came for the timeout, in wall time (see the protocol).
 """
 
 from __future__ import annotations
@@ -10,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import math
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -61,6 +65,8 @@ class ArmSlots:
         self.gripper_width = 2 * FINGER_MAX_OPENING
         self.gripper_target = 2 * FINGER_MAX_OPENING
         self.gripper_waiters: list[_GripperWaiter] = []
+        # Fault injection (sim/faults.py): the link to the arm is gone; every call raises this.
+        self.disconnected: str | None = None
 
     def halt(self) -> None:
         self.halted = True
@@ -70,6 +76,117 @@ class ArmSlots:
         with self.lock:
             self.target = self.setpoint.copy()
             self.halted = False
+
+
+class CommandWatchdog:
+    """Halts the arm when the controller has been silent longer than the timeout, in wall time.
+
+    Two checks, because either alone has a hole: a thread polls every few ms (a daemon frozen by a
+    blocking call is caught while it is frozen), and every feed checks the gap since the previous one
+    (a daemon that was stopped together with this thread, SIGSTOP, is caught by its first command).
+
+    With ``exclude_busy`` (the sim in the daemon's process, lockstep or real time) the physics moves
+    only inside the daemon's own ``advance``, so the wall time while a job is queued or running is the
+    daemon waiting on the sim, not the daemon being silent: it is not counted (the time the loop then
+    takes to wake to the result is). PyBullet holds the GIL while it steps and renders, so counting
+    that time tripped a 0.1 s watchdog in real-time meals on a loaded 2-core machine although the
+    arm could not move without the loop. A sim in its own process, stepping on its own, counts all
+    wall time (``exclude_busy=False``).
+    """
+
+    POLL_S = 0.005
+
+    def __init__(
+        self, slots: ArmSlots, *, exclude_busy: bool, wall: Callable[[], float] = time.monotonic
+    ) -> None:
+        self._slots = slots
+        self._exclude_busy = exclude_busy
+        self._wall = wall
+        self._lock = threading.Lock()
+        self._timeout: float | None = None
+        self._last_feed = wall()
+        self._busy_since: float | None = None
+        self._busy_jobs = 0  # jobs queued or running
+        self._busy_total = 0.0  # busy wall time since the last feed
+        self.tripped: str | None = None
+        self.trips = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="feedd-sim-watchdog", daemon=True)
+        self._thread.start()
+
+    @property
+    def timeout(self) -> float | None:
+        return self._timeout
+
+    def set_timeout(self, timeout_s: float | None) -> None:
+        if timeout_s is not None and (not math.isfinite(timeout_s) or timeout_s < 0):
+            raise DriverError(f"watchdog timeout must be a finite number of seconds >= 0, got {timeout_s!r}")
+        with self._lock:
+            self._timeout = timeout_s or None
+            self._reset_locked(self._wall())
+
+    def _reset_locked(self, now: float) -> None:
+        self._last_feed = now
+        self._busy_total = 0.0
+        if self._busy_since is not None:
+            self._busy_since = now
+
+    def _silence_locked(self, now: float) -> float:
+        busy = self._busy_total + (now - self._busy_since if self._busy_since is not None else 0.0)
+        return now - self._last_feed - (busy if self._exclude_busy else 0.0)
+
+    def _check_locked(self, now: float) -> bool:
+        """Trip if the silence is too long; True if it tripped now."""
+        if self._timeout is None or self._slots.halted:
+            return False
+        silence = self._silence_locked(now)
+        if silence <= self._timeout:
+            return False
+        self._slots.halt()
+        self.trips += 1
+        self.tripped = (
+            f"watchdog: no joint command or heartbeat for {silence:.3f} s (limit {self._timeout:.3f} s); "
+            "the driver halted the arm"
+        )
+        return True
+
+    def feed(self) -> bool:
+        """A command or heartbeat came; False when it came too late (the arm was halted for it)."""
+        with self._lock:
+            now = self._wall()
+            late = self._check_locked(now)
+            self._reset_locked(now)
+            return not late
+
+    def clear(self) -> None:
+        """``enable`` clears a trip and restarts the count."""
+        with self._lock:
+            self.tripped = None
+            self._reset_locked(self._wall())
+
+    def busy_begin(self) -> None:
+        """A job was queued: from now on the daemon waits on the sim."""
+        with self._lock:
+            self._busy_jobs += 1
+            if self._busy_jobs == 1:
+                self._busy_since = self._wall()
+
+    def busy_end(self) -> None:
+        with self._lock:
+            self._busy_jobs = max(0, self._busy_jobs - 1)
+            if self._busy_jobs == 0 and self._busy_since is not None:
+                self._busy_total += self._wall() - self._busy_since
+                self._busy_since = None
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.POLL_S):
+            with self._lock:
+                self._check_locked(self._wall())
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout=1.0)
 
 
 class ArmBody:
@@ -194,11 +311,17 @@ class SimArm:
         kinematics: KinematicModel,
         health: Callable[[], HealthReport],
         now: Callable[[], float],
+        watchdog: CommandWatchdog,
     ) -> None:
         self._slots = slots
         self._kinematics = kinematics
         self._health = health
         self._now = now
+        self._watchdog = watchdog
+
+    def _check_link(self) -> None:
+        if self._slots.disconnected is not None:
+            raise DriverError(self._slots.disconnected)
 
     @property
     def kinematics(self) -> KinematicModel:
@@ -208,6 +331,8 @@ class SimArm:
         report = self._health()
         if report.status in (Health.FAULT, Health.DISCONNECTED):
             raise DriverError(f"cannot enable the arm: {report.detail}")
+        self._check_link()
+        self._watchdog.clear()
         self._slots.enable()
 
     def halt(self) -> None:
@@ -218,11 +343,15 @@ class SimArm:
         return self._slots.halted
 
     def joint_state(self) -> JointState:
+        self._check_link()
         return self._slots.state
 
     def command_joints(self, q_target: FloatArray) -> None:
+        self._check_link()
         if self._slots.halted:
-            raise DriverHalted("the arm is halted; enable it before commanding joints")
+            raise DriverHalted(self._watchdog.tripped or "the arm is halted; enable it before commanding")
+        if not self._watchdog.feed():
+            raise DriverHalted(self._watchdog.tripped or "the watchdog halted the arm")
         q = np.asarray(q_target, dtype=float)
         limits = self._kinematics.limits
         if q.shape != limits.lower.shape or not np.all(np.isfinite(q)):
@@ -243,8 +372,19 @@ class SimArm:
             self._slots.gripper_waiters.append(_GripperWaiter(loop, future, self._now() + _GRIPPER_TIMEOUT))
         await future
 
+    def set_watchdog(self, timeout_s: float | None) -> None:
+        self._watchdog.set_timeout(timeout_s)
+
+    def heartbeat(self) -> None:
+        self._check_link()
+        self._watchdog.feed()
+
     def gripper_width(self) -> float:
         return self._slots.gripper_width
 
     def health(self) -> HealthReport:
+        if self._slots.disconnected is not None:
+            return HealthReport(Health.DISCONNECTED, self._slots.disconnected)
+        if self._watchdog.tripped is not None:
+            return HealthReport(Health.FAULT, self._watchdog.tripped)
         return self._health()

@@ -104,6 +104,12 @@ class CameraSlot:
         self._rate_changed = True
         self._latest: Frame | None = None
         self.renders = 0
+        # Fault injection (sim/faults.py). Stopped: renders are dropped, latest() keeps the last frame.
+        # Frozen: new stamps and sequence numbers, but the pixels of the frame the freeze began on.
+        self.stopped = False
+        self.frozen_on: Frame | None = None
+        self.frozen = False
+        self.stall_next_render_s = 0.0
 
     def set_rate(self, hz: float) -> None:
         if not math.isfinite(hz) or hz < 0:
@@ -123,8 +129,22 @@ class CameraSlot:
 
     def publish(self, frame: Frame) -> None:
         with self._lock:
-            self._latest = frame
             self.renders += 1
+            if self.stopped:
+                return
+            if self.frozen:
+                stuck = self.frozen_on or self._latest or frame
+                self.frozen_on = stuck
+                frame = Frame(
+                    stuck.rgb, stuck.depth, frame.stamp, frame.intrinsics, frame.camera_pose, frame.sequence
+                )
+            self._latest = frame
+
+    def take_stall(self) -> float:
+        """Seconds the next render must stall for (fault injection), once."""
+        with self._lock:
+            stall, self.stall_next_render_s = self.stall_next_render_s, 0.0
+            return stall
 
     def latest(self) -> Frame | None:
         with self._lock:

@@ -4,7 +4,8 @@
 Driver whose arm, cameras, clock and ground truth read and write the engine's slots.
 ``extras["close"]`` (async) stops the thread; ``extras["food"]`` names the food in the bowl;
 ``extras["engine"]`` is the SimEngine, for tests and evaluation scripts that need to reach into the
-world (``await engine.run(lambda world: ...)``).
+world (``await engine.run(lambda world: ...)``); ``extras["faults"]`` injects named faults
+(sim/faults.py). The arm's command watchdog runs in a thread of the engine, on wall time.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from feedd.drivers.protocol import Driver, DriverError, DriverOptions, FloatArra
 from sim.arm import SimArm
 from sim.cameras import SimCamera
 from sim.engine import SimEngine
+from sim.faults import SimFaults
 from sim.kinematics import shared_kinematics
 from sim.scene import TruthSnapshot
 from sim.settings import parse_settings
@@ -86,9 +88,14 @@ async def create_driver(options: DriverOptions) -> Driver:
 
     return Driver(
         name=DRIVER_NAME,
-        arm=SimArm(engine.arm_slots, kinematics, engine.health, engine.now),
+        arm=SimArm(engine.arm_slots, kinematics, engine.health, engine.now, engine.watchdog),
         cameras={name: SimCamera(slot, engine.health) for name, slot in engine.camera_slots.items()},
         clock=SimClock(engine),
         truth=SimTruth(engine),
-        extras={"close": close, "engine": engine, "food": settings.food},
+        extras={
+            "close": close,
+            "engine": engine,
+            "food": settings.food,
+            "faults": SimFaults(engine.arm_slots, engine.camera_slots),
+        },
     )

@@ -24,7 +24,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from feedd.drivers.protocol import DriverError, FloatArray, Health, HealthReport
-from sim.arm import ArmSlots
+from sim.arm import ArmSlots, CommandWatchdog
 from sim.cameras import CameraSlot
 from sim.scene import SimWorld, TruthSnapshot, scene_camera_spec, spoon_camera_spec
 from sim.settings import SimSettings
@@ -47,6 +47,8 @@ class SimEngine:
         self.seed = seed
         self.realtime = realtime
         self.arm_slots = ArmSlots(np.asarray(start_joints, dtype=float))
+        # The physics steps only inside our own advance jobs: waiting on them is not silence.
+        self.watchdog = CommandWatchdog(self.arm_slots, exclude_busy=True)
         self.camera_slots = {
             "scene": CameraSlot(scene_camera_spec(settings), settings.scene_camera.rate_hz),
             "spoon": CameraSlot(spoon_camera_spec(settings), settings.spoon_camera.rate_hz),
@@ -77,6 +79,7 @@ class SimEngine:
                 return
             self._closed = True
             self._jobs.put(_STOP)
+        self.watchdog.close()
         if self._thread.is_alive() and threading.current_thread() is not self._thread:
             self._thread.join(timeout=10.0)
 
@@ -86,6 +89,9 @@ class SimEngine:
         future: concurrent.futures.Future[T] = concurrent.futures.Future()
         with self._submit_lock:
             if not (self._closed or self._fault is not None):
+                # Queued counts as busy (the thread may start it late on a loaded machine): the daemon
+                # is waiting on the sim. Busy ends when the job does, not when the loop wakes to it.
+                self.watchdog.busy_begin()
                 self._jobs.put(_Job(job, future))
                 return future
         future.set_exception(DriverError(self.health().detail or "the simulation is stopped"))
@@ -150,12 +156,13 @@ class SimEngine:
                 item = self._jobs.get()
                 if item is None:
                     break
-                if not item.future.set_running_or_notify_cancel():
-                    continue
                 try:
-                    item.future.set_result(item.run(world))
+                    if item.future.set_running_or_notify_cancel():
+                        item.future.set_result(item.run(world))
                 except BaseException as error:
                     item.future.set_exception(error)
+                finally:
+                    self.watchdog.busy_end()
         finally:
             world.close()
             self._fail_pending()
@@ -166,5 +173,8 @@ class SimEngine:
                 item = self._jobs.get_nowait()
             except queue.Empty:
                 return
-            if item is not None and item.future.set_running_or_notify_cancel():
+            if item is None:
+                continue
+            self.watchdog.busy_end()
+            if item.future.set_running_or_notify_cancel():
                 item.future.set_exception(DriverError("the simulation was closed"))

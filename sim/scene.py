@@ -157,6 +157,9 @@ class SimWorld:
         for name, schedule in self._schedules.items():
             if not schedule.due(now):
                 continue
+            stall = schedule.slot.take_stall()
+            if stall > 0:
+                time.sleep(stall)  # an injected render stall: the physics thread is stuck this long
             started = time.perf_counter()
             pose = self._scene_pose if name == "scene" else self.arm.spoon_camera_pose()
             frame = render(self.client, schedule.slot.spec, pose, now, schedule.next_sequence())

@@ -9,6 +9,7 @@ sim elsewhere; this only makes every state of the machine reachable in milliseco
 from __future__ import annotations
 
 import asyncio
+import time
 from typing import Any
 
 import numpy as np
@@ -52,6 +53,10 @@ class FakeArm:
         self.target = self.q.copy()
         self._halted = False
         self.halts = 0
+        self.commands = 0  # joint commands taken (refused ones not counted)
+        self.watchdog_s: float | None = None
+        self.watchdog_tripped: str | None = None
+        self._last_feed = time.monotonic()
 
     @property
     def kinematics(self) -> KinematicModel:
@@ -59,6 +64,26 @@ class FakeArm:
 
     async def enable(self) -> None:
         self._halted = False
+        self.watchdog_tripped = None
+        self._last_feed = time.monotonic()
+
+    def set_watchdog(self, timeout_s: float | None) -> None:
+        self.watchdog_s = timeout_s or None
+        self._last_feed = time.monotonic()
+
+    def _watch(self) -> bool:
+        """The fake's watchdog is checked on each call and each clock step (wall time, no thread)."""
+        now = time.monotonic()
+        silence = now - self._last_feed
+        if self.watchdog_s is not None and not self._halted and silence > self.watchdog_s:
+            self.halt()
+            self.watchdog_tripped = f"watchdog: no joint command or heartbeat for {silence:.3f} s"
+            return False
+        return True
+
+    def heartbeat(self) -> None:
+        self._watch()
+        self._last_feed = time.monotonic()
 
     def halt(self) -> None:
         self._halted = True
@@ -75,17 +100,22 @@ class FakeArm:
         return JointState(self.q.copy(), np.zeros(7), 0.0)
 
     def command_joints(self, q_target: FloatArray) -> None:
-        if self._halted:
-            raise DriverHalted("halted")
+        if self._halted or not self._watch():
+            raise DriverHalted(self.watchdog_tripped or "halted")
+        self._last_feed = time.monotonic()
         self.target = np.array(q_target, dtype=float)
+        self.commands += 1
 
     async def set_gripper(self, width: float) -> None:
         return None
 
     def health(self) -> HealthReport:
+        if self.watchdog_tripped is not None:
+            return HealthReport(Health.FAULT, self.watchdog_tripped)
         return HealthReport(Health.OK)
 
     def step(self, dt: float) -> None:
+        self._watch()
         if self._halted:
             return
         cap = self._kin.limits.max_velocity * dt
@@ -173,9 +203,12 @@ def dip_demo() -> ScoopDemo:
     return ScoopDemo(times=times, positions=positions, quaternions=quats, rate_hz=20.0)
 
 
-def make_config(**meal: Any) -> Config:
+def make_config(*, watchdog_s: float = 1.0, **meal: Any) -> Config:
+    """Lockstep config for the fake. The watchdog is set long by default: these are tests of logic on
+    a shared CI machine, and a scheduling hiccup must not fault them; the watchdog tests set it short."""
     config = load_config(environ={})
     data = config.model_dump(mode="json")
     data["driver"]["realtime"] = False
+    data["control"]["watchdog_s"] = watchdog_s
     data["meal"].update(meal)
     return parse_config(data)

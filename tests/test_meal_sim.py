@@ -43,6 +43,9 @@ def fast_config(data_dir: Path, **meal: Any) -> Config:
     data["meal"].update({**FAST_MEAL, **meal})
     data["store"]["data_dir"] = str(data_dir)
     data["inputs"]["udp"]["enabled"] = False
+    # The watchdog has its own tests (test_safety_watchdog.py); on a loaded CI machine the 0.1 s default
+    # can trip in lockstep, where the physics waits for the loop anyway.
+    data["control"]["watchdog_s"] = 0.5
     return parse_config(data)
 
 
@@ -212,6 +215,7 @@ def test_daemon_killed_mid_meal_leaves_an_intact_log(tmp_path: Path) -> None:
         "FEEDD_MEAL__MAX_RESCOOPS": "0",
         "FEEDD_MEAL__SPOON_THRESHOLD": "0.99",
         "FEEDD_MEAL__BITE_TIMEOUT_S": "6.0",
+        "FEEDD_CONTROL__WATCHDOG_S": "0.5",
     }
     cmd = [sys.executable, "-m", "feedd.cli", "demo", "--bites", "20", "--data-dir", str(tmp_path), "--json"]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)

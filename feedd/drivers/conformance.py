@@ -14,6 +14,7 @@ them, e.g. from its own pytest::
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Awaitable, Callable
 
 import numpy as np
@@ -208,6 +209,45 @@ async def check_halt(driver: Driver, amplitude: float = 0.4, tick: float = TICK)
         await driver.clock.advance(tick)
 
 
+async def check_watchdog(driver: Driver, limit_s: float = 0.1, tick: float = TICK) -> None:
+    """set_watchdog(t): commands or heartbeats every tick keep the arm enabled; a silence longer than t
+    of wall time (the caller blocked, as a frozen daemon would) halts it, and the next command raises
+    DriverHalted until enable(); set_watchdog(None) disarms it."""
+    arm = driver.arm
+    hold = arm.joint_state().positions.copy()
+    arm.set_watchdog(limit_s)
+    try:
+        for i in range(round(0.3 / tick)):
+            if i % 2:
+                arm.heartbeat()
+            else:
+                arm.command_joints(hold)
+            await driver.clock.advance(tick)
+        if arm.halted:
+            _fail(f"the watchdog halted an arm that got a command or heartbeat every {tick} s")
+        time.sleep(3 * limit_s)  # noqa: ASYNC251 - block the caller's thread: no command can come
+        try:
+            arm.command_joints(hold)
+        except DriverHalted:
+            pass
+        else:
+            _fail(f"command_joints() after {3 * limit_s:.2f} s of silence did not raise DriverHalted")
+        if not arm.halted:
+            _fail(f"the arm is not halted after {3 * limit_s:.2f} s without a command (watchdog {limit_s} s)")
+        arm.heartbeat()  # must not raise while halted
+        await driver.clock.advance(tick)
+        if not arm.halted:
+            _fail("the watchdog's halt did not latch (the arm is enabled again without enable())")
+    finally:
+        arm.set_watchdog(None)
+    await arm.enable()
+    time.sleep(3 * limit_s)  # noqa: ASYNC251 - a silence again, now disarmed
+    arm.command_joints(hold)  # disarmed: a long silence is no longer a fault
+    if arm.halted:
+        _fail("set_watchdog(None) did not disarm the watchdog")
+    await driver.clock.advance(tick)
+
+
 def _check_frame(name: str, frame: Frame, driver: Driver) -> None:
     intrinsics = frame.intrinsics
     shape = (intrinsics.height, intrinsics.width, 3)
@@ -291,6 +331,7 @@ CHECKS: tuple[Check, ...] = (
     check_jacobian,
     check_small_motion,
     check_halt,
+    check_watchdog,
     check_cameras,
 )
 

@@ -107,6 +107,21 @@ class Arm(Protocol):
         """
         ...
 
+    def set_watchdog(self, timeout_s: float | None) -> None:
+        """Arm the command watchdog: when no ``command_joints`` or ``heartbeat`` has come for
+        ``timeout_s`` seconds of *wall* time, the driver halts the arm by itself (as ``halt()``: latched
+        until ``enable``) and says why in ``health()`` (FAULT, detail starting "watchdog:"). None or 0
+        disarms it. The timer must run outside the daemon's event loop (a driver thread or process), so
+        that a frozen daemon cannot leave a moving arm; a command that arrives after a longer silence
+        is refused with DriverHalted even if the timer itself could not run (the process was stopped).
+        Non-blocking."""
+        ...
+
+    def heartbeat(self) -> None:
+        """The controller is alive: feeds the watchdog without changing the target. Non-blocking;
+        never raises while halted."""
+        ...
+
     async def set_gripper(self, width: float) -> None:
         """Open the gripper to ``width`` metres (0 closes it)."""
         ...

@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import hashlib
 import logging
 import math
 import time
@@ -26,7 +27,7 @@ from transitions.extensions.asyncio import AsyncMachine
 
 from feedd.commands import Command, CommandKind, CommandResult, CommandSource
 from feedd.config import Autonomy, Config, MealSettings, parse_meal_settings
-from feedd.drivers.protocol import Driver, DriverHalted, FloatArray, Frame
+from feedd.drivers.protocol import Driver, DriverError, DriverHalted, FloatArray, Frame
 from feedd.errors import FeeddError, MotionLocked, SafetyFault
 from feedd.events import EventBus, EventKind
 from feedd.meal.evaluation import TruthProbe
@@ -47,6 +48,7 @@ from feedd.motion.limits import SpeedProfile, Workspace
 from feedd.motion.motion import GoalProvider, Motion, MotionParams, MotionResult, MotionStep, fixed_goal
 from feedd.motion.rotations import matrix_to_quat
 from feedd.motion.scoop import ScoopDemo, ScoopPointPolicy, ScoopReplay, choose_scoop_point, load_scoop_demo
+from feedd.store.records import ResumableMeal
 from feedd.vision.mouth import MouthEstimate, MouthFinder
 from feedd.vision.spoon import (
     SpoonCalibration,
@@ -59,6 +61,33 @@ from feedd.vision.spoon import (
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
+
+# At start the arm counts as at home within these (a restart finds it wherever the crash left it).
+HOME_JOINT_TOLERANCE_RAD = 0.02  # about 1 degree on any joint
+HOME_TOOL_TOLERANCE_M = 0.01
+DISPLACED_NOTICE = "the arm is away from home: the first motion backs off slowly"
+# The first motion from an unknown pose: near the face it crawls (a person may be right there).
+RECOVERY_NEAR_MPS = 0.03
+# Real-time ticks later than this re-anchor their schedule (as the sim's pacer does): a stall is
+# counted once at its size, not again as lag on every tick after it.
+LAG_REANCHOR_S = 0.1
+# A scene camera whose pixels stay bit-identical while the spoon moved this far near the face is
+# frozen (the spoon is in its view there, so the image must change; a still scene may repeat itself).
+FROZEN_SCENE_MOTION_M = 0.02
+FROZEN_SCENE_NEAR_FACE_M = 0.3
+ESTOPPED_REASON = "the emergency stop arrived while this command was being taken; it was not carried out"
+
+
+def _frame_digest(frame: Frame) -> bytes:
+    """A digest of the frame's pixels: a real sensor never repeats itself bit for bit."""
+    h = hashlib.blake2b(frame.rgb.tobytes(), digest_size=16)
+    if frame.depth is not None:
+        h.update(frame.depth.tobytes())
+    return h.digest()
+
+
+def _percentile(values: collections.deque[float], q: float) -> float:
+    return float(np.percentile(np.fromiter(values, dtype=float), q)) if values else 0.0
 
 
 class _FsmModel:
@@ -95,6 +124,7 @@ class MealController:
         lockstep: bool,
         probe: TruthProbe | None = None,
         scoop_demo: ScoopDemo | None = None,
+        resumable: ResumableMeal | None = None,
     ) -> None:
         self.driver = driver
         self.config = config
@@ -125,6 +155,18 @@ class MealController:
         self.tick_count = 0
         self.tick_overruns = 0
         self.tick_seconds: collections.deque[float] = collections.deque(maxlen=3600)  # wall s per tick
+        # How late each tick woke against its wall-time schedule (real time only: lockstep has none).
+        self.tick_lag: collections.deque[float] = collections.deque(maxlen=3600)
+        self.tick_lag_max = 0.0
+        self.tick_late = 0  # ticks that woke more than one period late
+        self.resumable = resumable  # the meal a crash interrupted, offered by resume_meal
+        self.displaced_notice: str | None = None
+        # Bumped (first thing) by every e-stop: a command or step that awaited across one is void.
+        self._estop_generation = 0
+        self._halt_expected = True  # the controller halted the arm itself (or has not enabled it yet)
+        self.scene_frozen = False
+        self._scene_digest: bytes | None = None
+        self._scene_still_tool: FloatArray | None = None
 
         self._fsm = _FsmModel()
         self._machine = AsyncMachine(
@@ -158,16 +200,51 @@ class MealController:
     def moving(self) -> bool:
         return self.state in MOVING
 
-    async def start(self) -> None:
+    async def start(self, *, arm_watchdog: bool = True) -> None:
+        """Enable the arm and start ticking. ``arm_watchdog=False`` leaves the driver's watchdog off
+        until ``arm_watchdog()``: the daemon arms it once its inputs are up (an input's start may block
+        the loop, and nothing can ask for motion before then)."""
+        if arm_watchdog:
+            self.arm_watchdog()
         await self.driver.arm.enable()
+        self._halt_expected = False
+        self._check_start_pose()
         self._set_camera("scene", self.config.vision.scene_rate_hz)
         self._set_camera("spoon", 0.0)
         self._running = True
         self._ticker = asyncio.create_task(self._tick_loop(), name="feedd-ticker")
         self._publish_state(State.IDLE, "start")
 
+    def arm_watchdog(self) -> None:
+        """From now on the driver halts the arm after ``control.watchdog_s`` without a command."""
+        self.driver.arm.set_watchdog(self.config.control.watchdog_s)
+
+    def _away_from_home(self) -> tuple[float, float]:
+        """(largest joint distance in rad, tool distance in m) from the home pose, as measured now."""
+        q = self.driver.arm.joint_state().positions
+        joint = float(np.max(np.abs(q - self.home_q)))
+        tool = float(np.linalg.norm(self.kin.tool_pose(q)[:3, 3] - self.kin.tool_pose(self.home_q)[:3, 3]))
+        return joint, tool
+
+    def _check_start_pose(self) -> None:
+        """A restart finds the arm where the crash left it (maybe at the mouth), never assume home."""
+        joint, tool = self._away_from_home()
+        if joint <= HOME_JOINT_TOLERANCE_RAD and tool <= HOME_TOOL_TOLERANCE_M:
+            return
+        self.displaced = True
+        self.displaced_notice = DISPLACED_NOTICE
+        log.warning("arm found %.3f m (%.3f rad) from home at start: %s", tool, joint, DISPLACED_NOTICE)
+        self.bus.publish(
+            EventKind.FAULT,
+            code="arm_away_from_home",
+            message=f"{DISPLACED_NOTICE} (tool {tool:.3f} m from home)",
+            state=self.state.value,
+            meal_id=None,
+        )
+
     async def stop(self) -> None:
         """Halt the arm and stop every task (shutdown: inputs stop first, the driver closes after)."""
+        self._halt_expected = True
         self.driver.arm.halt()
         self._running = False
         for task in (self._step_task, self._auto_task, self._perception_job, self._ticker):
@@ -182,10 +259,19 @@ class MealController:
 
     async def _tick_loop(self) -> None:
         dt = 1.0 / self.config.control.tick_hz
+        due: float | None = None  # wall time this tick should wake (real time only)
         while self._running:
-            started = time.perf_counter()  # measures the tick's own cost, never drives timing
+            started = time.perf_counter()  # measures lateness and the tick's cost, never drives timing
+            if not self.lockstep:
+                due = started if due is None else due
+                self._count_lag(started - due, dt)
+                due = started + dt if started - due > LAG_REANCHOR_S else due + dt
+            driver_error: DriverError | None = None
             try:
                 self._control_tick()
+            except DriverError as err:  # the link to the arm: fault with the driver's reason
+                driver_error = err
+                self._motion_finished(None, error=err)
             except Exception as err:  # a bug in a motion must stop the arm, not the daemon
                 log.exception("control tick failed")
                 self._motion_finished(None, error=err)
@@ -193,24 +279,58 @@ class MealController:
             self.tick_seconds.append(spent)
             if spent > dt:
                 self.tick_overruns += 1
+            await self._check_arm(driver_error)
             self._poll_scene()
             if self.lockstep and self._holds:
-                await asyncio.gather(*list(self._holds), return_exceptions=True)
+                await self._wait_for_holds()
             await self.clock.advance(dt)
             self.tick_count += 1
             self.timers.fire()
             await asyncio.sleep(0)
 
+    def _count_lag(self, lag: float, dt: float) -> None:
+        lag = max(0.0, lag)
+        self.tick_lag.append(lag)
+        self.tick_lag_max = max(self.tick_lag_max, lag)
+        if lag > dt:
+            self.tick_late += 1
+
+    async def _wait_for_holds(self) -> None:
+        """Lockstep: the clock waits for vision (repeatable runs), and the watchdog hears from us."""
+        beat = self.config.control.watchdog_s / 3
+        while pending := [task for task in self._holds if not task.done()]:
+            await asyncio.wait(pending, timeout=beat)
+            with contextlib.suppress(DriverError):  # the next tick reports a lost link
+                self.driver.arm.heartbeat()
+
+    async def _check_arm(self, error: DriverError | None) -> None:
+        """A halt the controller did not ask for (the driver's watchdog, a lost link) is a fault: the
+        machine stops with the driver's reason and nothing resumes by itself."""
+        if self._halt_expected or self.state in (State.ESTOPPED, State.FAULT):
+            return
+        if error is None and not self.driver.arm.halted:
+            return
+        try:
+            detail = self.driver.arm.health().detail
+        except Exception as err:  # a driver that cannot even say why
+            detail = str(err)
+        reason = str(error) if error is not None and not isinstance(error, DriverHalted) else detail
+        self._cancel_step()
+        await self._fault(SafetyFault(f"the driver stopped the arm: {reason or 'halted'}"))
+
     def _control_tick(self) -> None:
         motion = self._motion
         if motion is None:
+            self.driver.arm.heartbeat()  # idle: the watchdog must still hear from the loop every tick
             return
         q = self.driver.arm.joint_state().positions
         step = motion.step(q, self.clock.now())
         if self.driver.arm.halted:
             self._motion_finished(step, error=DriverHalted("the arm is halted"))
             return
-        if not step.done:
+        if step.done:
+            self.driver.arm.heartbeat()
+        else:
             self.driver.arm.command_joints(step.q_command)
         if self.tick_count % self.config.control.motion_event_every == 0 or step.done:
             self.bus.publish(EventKind.MOTION, **step.as_event_data())
@@ -251,7 +371,7 @@ class MealController:
             self._motion_done.cancel()
         self._motion, self._motion_done = None, None
         if not self.driver.arm.halted:
-            with contextlib.suppress(DriverHalted):
+            with contextlib.suppress(DriverError):  # halted or link lost: nothing to hold with
                 self.driver.arm.command_joints(self.driver.arm.joint_state().positions)
 
     # ------------------------------------------------------------------ perception
@@ -277,11 +397,48 @@ class MealController:
         camera = self.driver.cameras.get("scene")
         frame = camera.latest() if camera else None
         if frame is None or frame.sequence == self._last_scene_seq:
-            return
+            return  # a stopped camera: no new frame, the estimate ages and goes stale
         self._last_scene_seq = frame.sequence
-        self._perception_job = asyncio.create_task(self._find_mouth(frame))
+        try:
+            tool = self.kin.tool_pose(self.driver.arm.joint_state().positions)[:3, 3]
+        except DriverError:
+            return
+        self._perception_job = asyncio.create_task(self._find_mouth(frame, tool))
 
-    async def _find_mouth(self, frame: Frame) -> None:
+    def _scene_repeats(self, digest: bytes, tool: FloatArray) -> bool:
+        """True when the frame brings nothing new because the camera is frozen (same pixels while the
+        spoon moved in its view). A frozen camera stays frozen until its pixels change."""
+        if digest != self._scene_digest or self._scene_still_tool is None:
+            if self.scene_frozen:
+                log.warning("scene camera delivers new pixels again")
+            self._scene_digest, self._scene_still_tool, self.scene_frozen = digest, tool, False
+            return False
+        if self.scene_frozen:
+            return True
+        face = self._face_point(self.clock.now())
+        near = (
+            face is not None
+            and max(float(np.linalg.norm(tool - face)), float(np.linalg.norm(self._scene_still_tool - face)))
+            < FROZEN_SCENE_NEAR_FACE_M
+        )
+        if near and float(np.linalg.norm(tool - self._scene_still_tool)) > FROZEN_SCENE_MOTION_M:
+            self.scene_frozen = True
+            message = "the scene camera repeats one image while the spoon moves: its estimates are stale"
+            log.warning(message)
+            self.bus.publish(
+                EventKind.FAULT,
+                code="camera_frozen",
+                message=message,
+                state=self.state.value,
+                meal_id=self.meal.meal_id if self.meal else None,
+            )
+            return True
+        return False
+
+    async def _find_mouth(self, frame: Frame, tool: FloatArray) -> None:
+        digest = await self._off_loop(_frame_digest, frame)
+        if self._scene_repeats(digest, tool):
+            return  # not fed to the tracker: its estimate ages, the approach holds, then retreats
         estimate = await self._off_loop(self.mouth_finder.update, frame)
         self.bus.publish(
             EventKind.PERCEPTION,
@@ -343,10 +500,14 @@ class MealController:
 
     async def submit(self, command: Command) -> CommandResult:
         before = self.state
+        generation = self._estop_generation
         try:
             accepted, reason, code = await self._dispatch(command)
         except FeeddError as err:
             accepted, reason, code = False, err.message, err.code
+        if command.kind is not CommandKind.ESTOP and generation != self._estop_generation:
+            # An e-stop came while this command awaited: whatever it had begun was undone by the e-stop.
+            accepted, reason, code = False, ESTOPPED_REASON, "estopped"
         result = CommandResult(
             command=command,
             accepted=accepted,
@@ -384,6 +545,9 @@ class MealController:
             return False, f"unknown command {kind.value}", "unknown_command"
         if kind is CommandKind.START_MEAL:
             self._meal_food = str(command.args.get("food", self.config_food))
+        asked = command.args.get("meal_id")
+        if kind is CommandKind.RESUME_MEAL and asked not in (None, self._resumable_id()):
+            return False, f"meal {asked!r} is not the interrupted meal", "not_available"
         if kind is CommandKind.RESET:
             return await self._reset()
         state = self.state
@@ -405,18 +569,30 @@ class MealController:
         return True, "", "ok"
 
     async def emergency_stop(self, source: str = "") -> None:
-        """Halt first (any state, within one tick), then latch the machine in estopped."""
+        """Halt first (any state, within one tick), then latch the machine in estopped.
+
+        Everything in flight is void from the first line: a command or step awaiting across this
+        sees the generation change and neither transitions nor starts a step."""
+        self._estop_generation += 1
+        self._halt_expected = True
         self.driver.arm.halt()
         self.estop_source = source
         self._cancel_step()
         self._stop_motion()
         await self._fire("estop")
+        self._cancel_step()  # anything that slipped in while the estop waited for the machine
+        self._stop_motion()
 
     async def _reset(self) -> tuple[bool, str, str]:
         state = self.state
         if state not in (State.ESTOPPED, State.FAULT):
             return False, refusal_reason(CommandKind.RESET, state), "command_refused"
+        generation = self._estop_generation
         await self.driver.arm.enable()
+        if generation != self._estop_generation:
+            self.driver.arm.halt()  # an e-stop came during enable: it wins
+            return False, ESTOPPED_REASON, "estopped"
+        self._halt_expected = False
         self.fault_message = ""
         self.displaced = True  # the arm stopped wherever it was: the next go retreats home first
         await self._fire("reset")
@@ -444,6 +620,7 @@ class MealController:
             return lambda: self.paused_from is target
         table: dict[str, Callable[[], bool]] = {
             "no_meal_open": lambda: self.meal is None,
+            "no_meal_open_and_resumable": lambda: self.meal is None and self.resumable is not None,
             "meal_open": lambda: self.meal is not None,
             "meal_open_and_displaced": lambda: self.meal is not None and self.displaced,
             "meal_open_and_uncalibrated": lambda: self.meal is not None and self.spoon_cal is None,
@@ -452,7 +629,11 @@ class MealController:
         return table[name]
 
     async def _fire(self, trigger: str, source: CommandSource | None = None) -> bool:
+        generation = self._estop_generation
         async with self._fire_lock:
+            voided = trigger != "estop" and generation != self._estop_generation
+            if voided:
+                return False  # an e-stop came while this waited for the machine
             before = self.state
             if before is State.ESTOPPED and trigger == "estop":
                 return True  # latched already: taken, nothing changes
@@ -464,12 +645,18 @@ class MealController:
                 return False
             if not ok:
                 return False
-            self._entered(before, self.state, trigger, source)
-            return True
+            voided = trigger != "estop" and generation != self._estop_generation
+            # The state moved, but after an e-stop no step may start: the e-stop's own fire is next.
+            self._entered(before, self.state, trigger, source, start_step=not voided)
+            return not voided
 
-    def _entered(self, before: State, after: State, trigger: str, source: CommandSource | None) -> None:
+    def _entered(
+        self, before: State, after: State, trigger: str, source: CommandSource | None, *, start_step: bool
+    ) -> None:
         if trigger == "start_meal":
             self._open_meal()
+        elif trigger == "resume_meal":
+            self._open_meal(resume=self.resumable)
         self._bite_after_calibration = trigger == "go" and after is State.CALIBRATING
         if trigger == "end_meal" and after is State.IDLE:
             self._end_meal_record("ended")
@@ -487,7 +674,8 @@ class MealController:
             self._ending_meal = trigger == "end_meal" or (trigger == "cancel" and before is State.CALIBRATING)
         if after is not before or trigger == "end_meal":
             self._publish_state(after, trigger, previous=before)
-        self._start_step(after, trigger, source)
+        if start_step:
+            self._start_step(after, trigger, source)
 
     def _publish_state(self, state: State, trigger: str, previous: State | None = None) -> None:
         self.bus.publish(
@@ -520,16 +708,17 @@ class MealController:
             State.WAITING_BITE: self._wait_bite,
             State.RETREATING: self._retreat,
         }
+        self._cancel_step()  # one step at a time; halted or holding states run none
         if state in (State.ESTOPPED, State.FAULT, State.PAUSED):
-            return  # halted or holding; the callers stopped the step already
-        self._cancel_step()
+            return
+        loop = asyncio.get_running_loop()
         if state in steps:
-            self._step_task = asyncio.get_running_loop().create_task(self._guarded(steps[state]))
+            self._step_task = loop.create_task(self._guarded(steps[state]), name=f"feedd-step-{state.value}")
         elif state is State.IDLE and self.meal is not None and trigger in ("calibrated", "retreated"):
             if self.settings.autonomy is Autonomy.AUTO and not self._ending_after_retreat():
-                self._auto_task = asyncio.get_running_loop().create_task(self._auto_continue())
+                self._auto_task = loop.create_task(self._auto_continue(), name="feedd-auto-continue")
         elif state is State.AWAITING_GO and self.settings.autonomy is Autonomy.AUTO:
-            self._auto_task = asyncio.get_running_loop().create_task(self._auto_continue())
+            self._auto_task = loop.create_task(self._auto_continue(), name="feedd-auto-continue")
 
     def _ending_after_retreat(self) -> bool:
         return self.meal is None or self.meal.bite_result in ("cancelled", "no_food")
@@ -547,6 +736,7 @@ class MealController:
             await self._fault(err)
 
     async def _fault(self, err: BaseException) -> None:
+        self._halt_expected = True
         self._stop_motion()
         self.driver.arm.halt()
         self.fault_message = str(err) or type(err).__name__
@@ -583,7 +773,13 @@ class MealController:
         )
 
     def _motion_to(
-        self, name: str, goal: GoalProvider, *, speed: SpeedProfile | None = None, lost_grace: float = 1.0
+        self,
+        name: str,
+        goal: GoalProvider,
+        *,
+        speed: SpeedProfile | None = None,
+        lost_grace: float = 1.0,
+        posture: FloatArray | None = None,
     ) -> Motion:
         params = MotionParams(
             timeout=self.config.safety.motion_timeout_s,
@@ -599,7 +795,7 @@ class MealController:
             speed=speed or self._speed_profile(),
             params=params,
             face=self._face_point,
-            preferred_posture=self.home_q,
+            preferred_posture=self.home_q if posture is None else posture,
         )
 
     def _face_point(self, _now: float) -> FloatArray | None:
@@ -612,6 +808,7 @@ class MealController:
         return fixed_goal(home[:3, 3], matrix_to_quat(home[:3, :3]))
 
     async def _go_checked(self, name: str, goal: GoalProvider, **kwargs: Any) -> MotionStep:
+        """A motion that must reach its goal (else a SafetyFault); kwargs go to ``_motion_to``."""
         step = await self._move(self._motion_to(name, goal, **kwargs))
         if step.result is not MotionResult.REACHED:
             result = step.result.value if step.result else "no result"
@@ -620,10 +817,32 @@ class MealController:
 
     # ------------------------------------------------------------------ the steps of the feed flow
 
+    def _recovery_speed(self) -> SpeedProfile:
+        near = min(self.settings.speed_near_mps, RECOVERY_NEAR_MPS)
+        return SpeedProfile(far_speed=near, near_speed=near, far_distance=self.settings.near_face_m)
+
+    async def _back_off_home(self) -> None:
+        """From wherever the arm is (a restart, a reset): slowly away from the face first, along the
+        approach line to the stand-off, then home; both on planner-checked paths."""
+        q = self.driver.arm.joint_state().positions.copy()
+        tool = self.kin.tool_pose(q)[:3, 3]
+        face = self._face_point(self.clock.now())
+        near_face = face is not None and float(np.linalg.norm(tool - face)) < self.settings.stand_off_m
+        if near_face and face is not None:
+            back = pose_in_front(face, self.settings.stand_off_m, self._geometry())
+            # Hold the posture while crawling out: the null-space pull toward home from a far-off
+            # posture made the spoon drift at twice its speed limit (measured in the sim).
+            speed = self._recovery_speed()
+            await self._go_checked("back_off", fixed_goal(*back), speed=speed, posture=q)
+            await self._go_checked("home", self._home_goal())
+        else:
+            await self._go_checked("home", self._home_goal(), speed=self._recovery_speed())
+        self.displaced = False
+        self.displaced_notice = None
+
     async def _calibrate(self) -> None:
         if self.displaced:
-            await self._go_checked("home", self._home_goal())
-            self.displaced = False
+            await self._back_off_home()
         poses = self.config.poses
         calibration = fixed_goal(poses.spoon_calibration, poses.spoon_calibration_quaternion)
         await self._go_checked("to_calibration", calibration)
@@ -840,11 +1059,13 @@ class MealController:
         mouth = est.position if est is not None else np.array(self.config.poses.delivery_fallback)
         if np.linalg.norm(tool - mouth) < self.settings.stand_off_m:
             back = pose_in_front(mouth, self.settings.stand_off_m, self._geometry())
-            await self._move(self._motion_to("back_off", fixed_goal(*back)))
+            speed = self._recovery_speed() if self.displaced else None  # after a reset: crawl out
+            await self._move(self._motion_to("back_off", fixed_goal(*back), speed=speed))
         step = await self._move(self._motion_to("home", self._home_goal()))
         if step.result is not MotionResult.REACHED:
             raise SafetyFault(f"could not get back home: {step.result}")
         self.displaced = False
+        self.displaced_notice = None
         if self._ending_meal:
             await self._fire("retreated")
             self._end_meal_record("ended")
@@ -852,21 +1073,36 @@ class MealController:
             return
         await self._fire("retreated")
 
-    def _open_meal(self) -> None:
-        self.meal = MealRun(
-            meal_id=f"meal-{uuid.uuid4().hex[:12]}",
-            food=getattr(self, "_meal_food", self.config_food),
-            started=self.clock.now(),
-        )
+    def _resumable_id(self) -> str | None:
+        return None if self.resumable is None else self.resumable.meal_id
+
+    def _open_meal(self, resume: ResumableMeal | None = None) -> None:
+        """A new meal, or (``resume``) the one a crash interrupted: same id, bites counted on."""
+        if resume is not None:
+            self.meal = MealRun(
+                meal_id=resume.meal_id,
+                food=resume.food or self.config_food,
+                started=self.clock.now(),
+                bite_index=resume.last_bite_index,
+                bites_taken=resume.bites_taken,
+            )
+        else:
+            self.meal = MealRun(
+                meal_id=f"meal-{uuid.uuid4().hex[:12]}",
+                food=getattr(self, "_meal_food", self.config_food),
+                started=self.clock.now(),
+            )
+        self.resumable = None  # a new meal leaves the interrupted one as it is, in the log
         self._ending_meal = False
+        self._new_bite = True
         self.spoon_cal = None  # each meal checks the empty spoon again (a new spoon, new light)
         self.bus.publish(
             EventKind.MEAL,
-            action="started",
+            action="started" if resume is None else "resumed",
             meal_id=self.meal.meal_id,
             food=self.meal.food,
             autonomy=self.settings.autonomy.value,
-            reason="",
+            reason="" if resume is None else "resumed after the daemon restarted",
         )
 
     def _require_meal(self) -> MealRun:
@@ -899,7 +1135,8 @@ class MealController:
         state = self.state
         if state is State.IDLE:
             if self.meal is None:
-                return "start a meal"
+                offer = "start a meal, or resume the interrupted one" if self.resumable else "start a meal"
+                return f"{offer} ({self.displaced_notice})" if self.displaced_notice else offer
             if self.settings.autonomy is Autonomy.AUTO and self._auto_task is not None:
                 return "nothing: the next bite starts by itself"
             return "go for the next bite"
@@ -915,6 +1152,23 @@ class MealController:
             return f"reset ({self.fault_message})"
         return ""
 
+    def loop_health(self) -> dict[str, Any]:
+        """Tick metrics: compute time per tick, and how late ticks woke (real time; lockstep has no
+        schedule to be late against, so its lag is 0 and ``lag_basis`` says so)."""
+        return {
+            "tick_hz": self.config.control.tick_hz,
+            "ticks": self.tick_count,
+            "tick_overruns": self.tick_overruns,
+            "tick_late": self.tick_late,
+            "lag_basis": "none" if self.lockstep else "wall",
+            "lag_p50_s": round(_percentile(self.tick_lag, 50), 6),
+            "lag_p99_s": round(_percentile(self.tick_lag, 99), 6),
+            "lag_max_s": round(self.tick_lag_max, 6),
+            "tick_compute_p50_s": round(_percentile(self.tick_seconds, 50), 6),
+            "tick_compute_max_s": round(max(self.tick_seconds, default=0.0), 6),
+            "watchdog_s": self.config.control.watchdog_s,
+        }
+
     def status(self) -> dict[str, Any]:
         est, age = self.mouth_estimate()
         meal = self.meal
@@ -929,6 +1183,16 @@ class MealController:
             "estopped": self.state is State.ESTOPPED,
             "fault": self.fault_message or None,
             "clock": self.clock.now(),
+            "displaced": self.displaced,
+            "displaced_notice": self.displaced_notice,
+            "resumable_meal": None
+            if self.resumable is None or meal is not None
+            else {
+                "meal_id": self.resumable.meal_id,
+                "food": self.resumable.food,
+                "bites_taken": self.resumable.bites_taken,
+                "started": self.resumable.started,
+            },
             "meal": None
             if meal is None
             else {
@@ -949,6 +1213,8 @@ class MealController:
             "health": {
                 "arm": self.driver.arm.health().status.value,
                 "cameras": {name: cam.health().status.value for name, cam in self.driver.cameras.items()},
+                "scene_camera_frozen": self.scene_frozen,
+                "loop": self.loop_health(),
             },
             "ticks": self.tick_count,
         }

@@ -76,6 +76,7 @@ def _t(
 FEED_TRANSITIONS: list[Transition] = [
     # people's commands
     _t("start_meal", State.IDLE, State.CALIBRATING, "no_meal_open"),
+    _t("resume_meal", State.IDLE, State.CALIBRATING, "no_meal_open_and_resumable"),
     _t("go", State.IDLE, State.RETREATING, "meal_open_and_displaced"),
     _t("go", State.IDLE, State.CALIBRATING, "meal_open_and_uncalibrated"),
     _t("go", State.IDLE, State.ACQUIRING, "meal_open"),
@@ -123,6 +124,7 @@ FEED_TRANSITIONS: list[Transition] = [
 TRIGGER_COMMANDS = frozenset(
     {
         CommandKind.START_MEAL,
+        CommandKind.RESUME_MEAL,
         CommandKind.GO,
         CommandKind.CANCEL,
         CommandKind.SKIP,
@@ -148,6 +150,9 @@ _REASONS: dict[tuple[CommandKind, State], str] = {
     (CommandKind.GO, State.IDLE): "no meal is open: start a meal first",
     (CommandKind.RESUME, State.PAUSED): "nothing to resume",
     (CommandKind.END_MEAL, State.IDLE): "no meal is open",
+    (CommandKind.RESUME_MEAL, State.IDLE): (
+        "there is no interrupted meal to resume (or a meal is open already)"
+    ),
     (CommandKind.RESCOOP, State.AWAITING_GO): "the spoon has not been checked yet; go scoops",
     (CommandKind.CANCEL, State.RETREATING): "already moving back; the retreat always finishes",
 }

@@ -11,6 +11,7 @@ from feedd.store.records import (
     MealStatus,
     MealSummary,
     Profile,
+    ResumableMeal,
     ScoopRecord,
 )
 from feedd.store.schema import SCHEMA_VERSION
@@ -30,5 +31,6 @@ __all__ = [
     "MealStatus",
     "MealSummary",
     "Profile",
+    "ResumableMeal",
     "ScoopRecord",
 ]

@@ -21,7 +21,15 @@ from feedd.errors import FeeddError
 from feedd.events import TELEMETRY, Event, EventBus, EventKind
 from feedd.store import profiles, queries
 from feedd.store.ingest import QueuedEvent, mark_interrupted
-from feedd.store.records import CommandRecord, EventRecord, FaultRecord, Meal, MealSummary, Profile
+from feedd.store.records import (
+    CommandRecord,
+    EventRecord,
+    FaultRecord,
+    Meal,
+    MealSummary,
+    Profile,
+    ResumableMeal,
+)
 from feedd.store.schema import Synchronous, connect, migrate
 from feedd.store.writer import EventWriter
 
@@ -149,6 +157,14 @@ class MealLog:
         """The meal with its bites and scoops; raises NotFound."""
         with self._connection() as conn:
             return queries.get_meal(conn, meal_id)
+
+    def resumable_meal(self) -> ResumableMeal | None:
+        """The meal this start found open (the last, if several), while it is still interrupted: the
+        daemon offers it for resuming (a MEAL event with action "resumed" reopens it, same id)."""
+        if not self.recovered_meals:
+            return None
+        with self._connection() as conn:
+            return queries.resumable_meal(conn, self.recovered_meals[-1])
 
     def list_commands(
         self, meal_id: str | None = None, limit: int = 50, offset: int = 0

@@ -18,6 +18,7 @@ from feedd.store.records import (
     Meal,
     MealSummary,
     Point,
+    ResumableMeal,
     ScoopRecord,
 )
 
@@ -205,3 +206,29 @@ def list_events(
         )
         for r in rows
     ]
+
+
+def resumable_meal(conn: sqlite3.Connection, meal_id: str) -> ResumableMeal | None:
+    """``meal_id`` if it is interrupted (so it may be resumed), with its bite count and last bite index."""
+    row = conn.execute(
+        "SELECT id, food, autonomy, started_wall FROM meals WHERE id = ? AND status = 'interrupted'",
+        (meal_id,),
+    ).fetchone()
+    if row is None:
+        return None
+    taken = conn.execute(
+        "SELECT count(*) FROM bites WHERE meal_id = ? AND result = 'taken'", (meal_id,)
+    ).fetchone()[0]
+    last = conn.execute(
+        "SELECT max(i) FROM (SELECT max(bite_index) AS i FROM bites WHERE meal_id = ?"
+        " UNION ALL SELECT max(bite_index) FROM scoops WHERE meal_id = ?)",
+        (meal_id, meal_id),
+    ).fetchone()[0]
+    return ResumableMeal(
+        meal_id=row["id"],
+        food=row["food"],
+        autonomy=row["autonomy"],
+        bites_taken=int(taken),
+        last_bite_index=int(last or 0),
+        started=float(row["started_wall"]),
+    )

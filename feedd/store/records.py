@@ -46,6 +46,18 @@ class MealSummary(_Record):
 
 
 @dataclass(frozen=True)
+class ResumableMeal(_Record):
+    """A meal cut short by a crash, offered for resuming: the same id, its bites counted on."""
+
+    meal_id: str
+    food: str | None
+    autonomy: str | None
+    bites_taken: int
+    last_bite_index: int  # the next bite is last_bite_index + 1
+    started: float  # wall-clock seconds since the epoch
+
+
+@dataclass(frozen=True)
 class ScoopRecord(_Record):
     meal_id: str
     bite_index: int | None
