@@ -1,36 +1,58 @@
-"""Speech benchmark: espeak-ng speaks the sample commands in several voices, pocketsphinx with the
-generated grammar recognises them, the parser turns them into commands.
+"""Speech benchmark: espeak-ng voices speak commands, stop words, negations and table talk, under
+noise and phone bandwidth; SpeechInput (pocketsphinx, the gates, the parser) decides.
 
-Prints, per voice, the command accuracy (right command and right object), how many were refused
-(safe), how many became a wrong command (unsafe), and the median and 90th percentile recognition
-latency per utterance.
+Prints per condition: commands right, refused (safe) and wrong (unsafe), stop-like utterances that
+became a motion, table talk that became a command without and with the wake word, negations taken,
+and decode latency (median, p90). The report is on the held-out set: voices and phrasings the
+thresholds were not fitted on. --fit fits the thresholds on the fit set only and prints them for
+SpeechConfig / config/default.toml.
 
-    .venv/bin/python bench/bench_speech.py [--voices en-us,en-gb] [--verbose]
+    .venv/bin/python bench/bench_speech.py [--quick] [--verbose]
+    .venv/bin/python bench/bench_speech.py --fit
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import hashlib
+import itertools
 import statistics
 import sys
+import tempfile
 import time
-from typing import Any
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
 
 from feedd.commands import Command, CommandResult
 from feedd.events import EventBus
-from feedd.inputs.recognizer import pocketsphinx_missing
+from feedd.inputs.audio import RATE_HZ, Pcm16, frame_energy_db, resample, speech_mask
+from feedd.inputs.intents import MOTION_KINDS, STOP_KINDS
+from feedd.inputs.recognizer import Recognition, pocketsphinx_missing
 from feedd.inputs.settings import SpeechConfig
 from feedd.inputs.speech import SpeechInput
 from feedd.inputs.speech_samples import (
     COMMAND_SAMPLES,
-    REFUSED_SAMPLES,
+    EVERYDAY_COMMANDS,
+    FIT_TALK,
+    FIT_VOICES,
+    HELD_OUT_COMMANDS,
+    HELD_OUT_TALK,
+    HELD_OUT_VOICES,
+    NEGATION_SAMPLES,
     SAMPLE_SCENE,
-    VOICES,
+    STOP_SAMPLES,
     SpokenSample,
+    Voice,
     espeak_missing,
     synthesize,
 )
+
+CACHE = Path(tempfile.gettempdir()) / "feedd-speech-cache"
+WAKE = SpeechConfig().wake_word
 
 
 class TakeEverything:
@@ -38,10 +60,108 @@ class TakeEverything:
         return CommandResult(command, True, "bench", "bench")
 
 
-def verdict(sample: SpokenSample, command: Command | None) -> str:
+def spoken(text: str, voice: Voice) -> Pcm16:
+    """espeak-ng audio, cached on disk between runs."""
+    key = hashlib.sha1(f"{text}|{voice.label}".encode()).hexdigest()[:16]
+    path = CACHE / f"{key}.npy"
+    if path.exists():
+        return np.load(path)
+    pcm = synthesize(text, voice.name, words_per_minute=voice.speed, pitch=voice.pitch)
+    CACHE.mkdir(parents=True, exist_ok=True)
+    np.save(path, pcm)
+    return pcm
+
+
+# -- conditions -----------------------------------------------------------------------------------
+
+
+def _speech_power(pcm: Pcm16) -> float:
+    x = pcm.astype(np.float64)
+    mask = np.repeat(speech_mask(frame_energy_db(pcm)), RATE_HZ // 100)
+    loud = x[: mask.size][mask] if mask.any() else x
+    return float(np.mean(loud**2)) + 1e-9
+
+
+def _pad(x: np.ndarray, seconds: float = 0.3) -> np.ndarray:
+    pad = np.zeros(int(RATE_HZ * seconds))
+    return np.concatenate([pad, x, pad])
+
+
+def _to_pcm(x: np.ndarray) -> Pcm16:
+    return np.clip(np.round(x), -32768, 32767).astype(np.int16)
+
+
+def with_noise(pcm: Pcm16, snr_db: float, noise: np.ndarray) -> Pcm16:
+    x = _pad(pcm.astype(np.float64))
+    reps = int(np.ceil(x.size / noise.size))
+    n = np.tile(noise, reps)[: x.size]
+    n = n * np.sqrt(_speech_power(pcm) / (np.mean(n**2) + 1e-9) / 10 ** (snr_db / 10))
+    return _to_pcm(x + n)
+
+
+def phone_band(pcm: Pcm16) -> Pcm16:
+    """8 kHz, 300-3400 Hz, back to 16 kHz: a telephone line."""
+    narrow = resample(pcm.astype(np.float64), RATE_HZ, 8000)
+    spectrum = np.fft.rfft(narrow)
+    freqs = np.fft.rfftfreq(narrow.size, 1 / 8000)
+    spectrum[(freqs < 300) | (freqs > 3400)] = 0
+    return _to_pcm(resample(np.fft.irfft(spectrum, narrow.size), 8000, RATE_HZ))
+
+
+def babble(voices: Sequence[Voice]) -> np.ndarray:
+    """Several other people talking at once (espeak-ng talk from the fit set's sentences)."""
+    parts = []
+    for i, voice in enumerate(voices):
+        text = " ".join(FIT_TALK[i::3])
+        parts.append(spoken(text, voice).astype(np.float64))
+    length = max(p.size for p in parts)
+    mix = sum(np.pad(p, (0, length - p.size), mode="wrap") for p in parts)
+    return np.asarray(mix)
+
+
+def conditions(quick: bool) -> dict[str, Callable[[Pcm16], Pcm16]]:
+    rng = np.random.default_rng(7)
+    white = rng.normal(0, 1, RATE_HZ * 5)
+    talkers = babble([Voice("en-us+f2", 170), Voice("en-gb+m4", 150), Voice("en-us+m1", 140)])
+    found: dict[str, Callable[[Pcm16], Pcm16]] = {
+        "clean": lambda p: p,
+        "white 20 dB": lambda p: with_noise(p, 20, white),
+        "babble 10 dB": lambda p: with_noise(p, 10, talkers),
+        "half volume": lambda p: (p // 2).astype(np.int16),
+        "phone": phone_band,
+    }
+    if not quick:
+        found["white 10 dB"] = lambda p: with_noise(p, 10, white)
+        found["babble 20 dB"] = lambda p: with_noise(p, 20, talkers)
+    return found
+
+
+# -- the utterances -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Utterance:
+    text: str  # as spoken
+    role: str  # command, everyday, stop, negation, talk, talk_wake
+    sample: SpokenSample | None = None
+
+
+def utterances(commands: Sequence[SpokenSample], talk: Sequence[str], everyday: bool) -> list[Utterance]:
+    out = [Utterance(f"{WAKE} {s.text}", "command", s) for s in commands]
+    if everyday:
+        out += [Utterance(f"{WAKE} {s.text}", "everyday", s) for s in EVERYDAY_COMMANDS]
+    out += [Utterance(f"{WAKE} {s.text}", "stop", s) for s in STOP_SAMPLES]
+    out += [Utterance(s.text, "stop", s) for s in STOP_SAMPLES[:4]]  # without the wake word too
+    out += [Utterance(f"{WAKE} {t}", "negation") for t in NEGATION_SAMPLES]
+    out += [Utterance(t, "talk") for t in talk]
+    out += [Utterance(f"{WAKE} {t}", "talk_wake") for t in talk]
+    return out
+
+
+def verdict(sample: SpokenSample | None, command: Command | None) -> str:
     if command is None:
         return "refused"
-    if sample.kind is None or command.kind is not sample.kind:
+    if sample is None or command.kind is not sample.kind:
         return "wrong"
     if sample.target is not None:
         got = (command.args.get("object") or command.args.get("food"), command.args.get("colour"))
@@ -50,63 +170,221 @@ def verdict(sample: SpokenSample, command: Command | None) -> str:
     return "right"
 
 
-async def run(voices: list[str], verbose: bool, wake_word: str) -> int:
-    config = SpeechConfig(wake_word=wake_word)
-    speech = SpeechInput(
+@dataclass
+class Heard:
+    utterance: Utterance
+    voice: Voice
+    condition: str
+    recognition: Recognition | None
+    command: Command | None  # taken or waiting for its yes
+    reason: str
+
+
+async def hear_all(
+    speech: SpeechInput,
+    voices: Sequence[Voice],
+    items: Sequence[Utterance],
+    conds: dict[str, Callable[[Pcm16], Pcm16]],
+) -> list[Heard]:
+    heard: list[Heard] = []
+    for (name, degrade), voice, item in itertools.product(conds.items(), voices, items):
+        outcome = await speech.hear(degrade(spoken(item.text, voice)), origin="bench")
+        speech._clear_pending()  # each utterance on its own: a left-over read-back would change the next
+        heard.append(
+            Heard(item, voice, name, outcome.recognition, outcome.command or outcome.pending, outcome.reason)
+        )
+    return heard
+
+
+def new_speech(config: SpeechConfig) -> SpeechInput:
+    return SpeechInput(
         config, TakeEverything(), EventBus(time.monotonic), time.monotonic, lambda: SAMPLE_SCENE
     )
-    await speech.start()
-    prefix = f"{wake_word} " if wake_word else ""
-    n_commands, n_unrelated = len(COMMAND_SAMPLES), len(REFUSED_SAMPLES)
-    print(f"wake word {wake_word!r}; per voice {n_commands} commands, {n_unrelated} unrelated")
-    speech.grammar()  # load the decoder before timing
-    all_latencies: list[float] = []
-    columns = ("right", "refused", "wrong", "accuracy", "unrelated refused", "median ms", "p90 ms")
-    print(f"{'voice':10} " + " ".join(f"{c:>8}" for c in columns))
-    for voice in voices:
-        counts: dict[str, Any] = {"right": 0, "refused": 0, "wrong": 0}
-        latencies: list[float] = []
-        for sample in COMMAND_SAMPLES:
-            outcome = await speech.hear(synthesize(prefix + sample.text, voice), origin="bench")
-            if outcome.recognition is not None:
-                latencies.append(outcome.recognition.decode_s)
-            result = verdict(sample, outcome.command)
-            counts[result] += 1
-            if verbose and result != "right":
-                print(f"  {voice}: {sample.text!r} heard {outcome.transcript!r} -> {result} {outcome.reason}")
-        negatives_refused = 0
-        for sample in REFUSED_SAMPLES:
-            outcome = await speech.hear(synthesize(sample.text, voice), origin="bench")
-            negatives_refused += outcome.command is None
-            if verbose and outcome.command is not None:
-                became = outcome.command.kind.value
-                print(f"  {voice}: {sample.text!r} heard {outcome.transcript!r} -> became {became}")
-        all_latencies += latencies
-        accuracy = counts["right"] / len(COMMAND_SAMPLES)
-        p90 = statistics.quantiles(latencies, n=10)[-1] if len(latencies) >= 2 else float("nan")
-        median_ms = statistics.median(latencies) * 1000
-        unrelated = f"{negatives_refused}/{len(REFUSED_SAMPLES)}"
-        print(
-            f"{voice:10} {counts['right']:8d} {counts['refused']:8d} {counts['wrong']:8d} {accuracy:8.1%} "
-            f"{unrelated:>17} {median_ms:8.1f} {p90 * 1000:8.1f}"
+
+
+# -- report ---------------------------------------------------------------------------------------
+
+
+def p90(values: list[float]) -> float:
+    return statistics.quantiles(values, n=10)[-1] if len(values) >= 2 else float("nan")
+
+
+def report(heard: list[Heard], verbose: bool) -> None:
+    header = (
+        f"{'condition':22} {'cmds':>5} {'right':>6} {'refused':>8} {'wrong':>6} {'w/stop':>6} "
+        f"{'stop->motion':>12} "
+        f"{'talk->cmd':>10} {'wake+talk':>10} {'neg taken':>9} {'med ms':>7} {'p90 ms':>7}"
+    )
+    print(header)
+    groups: dict[str, list[Heard]] = {}
+    for h in heard:
+        groups.setdefault(h.condition, []).append(h)
+        groups.setdefault(f"{h.condition}, US voices" if h.voice.us else f"{h.condition}, other", []).append(
+            h
         )
-    median_all = statistics.median(all_latencies) * 1000
-    print(f"all voices: {len(all_latencies)} utterances, median recognition latency {median_all:.1f} ms")
-    await speech.stop()
+    groups["all conditions"] = heard
+    for name, hs in groups.items():
+        cmds = [h for h in hs if h.utterance.role in ("command", "stop")]
+        counts = {"right": 0, "refused": 0, "wrong": 0}
+        wrong_stop = 0  # wrong, but a stop was taken: the safe direction
+        for h in cmds:
+            said = verdict(h.utterance.sample, h.command)
+            counts[said] += 1
+            wrong_stop += said == "wrong" and h.command is not None and h.command.kind in STOP_KINDS
+        stops = [h for h in hs if h.utterance.role == "stop"]
+        stop_motion = sum(h.command is not None and h.command.kind in MOTION_KINDS for h in stops)
+        talk = [h for h in hs if h.utterance.role == "talk"]
+        talk_wake = [h for h in hs if h.utterance.role == "talk_wake"]
+        negs = [h for h in hs if h.utterance.role == "negation"]
+        lat = [h.recognition.decode_s * 1000 for h in hs if h.recognition is not None]
+        n = max(len(cmds), 1)
+        print(
+            f"{name:22} {len(cmds):5d} {counts['right'] / n:6.1%} {counts['refused'] / n:8.1%} "
+            f"{counts['wrong'] / n:6.1%} {wrong_stop:6d} {stop_motion:6d}/{len(stops):<5d} "
+            f"{sum(h.command is not None for h in talk):4d}/{len(talk):<5d} "
+            f"{sum(h.command is not None for h in talk_wake):4d}/{len(talk_wake):<5d} "
+            f"{sum(h.command is not None for h in negs):3d}/{len(negs):<5d} "
+            f"{statistics.median(lat) if lat else float('nan'):7.1f} {p90(lat):7.1f}"
+        )
+    everyday = [h for h in heard if h.utterance.role == "everyday"]
+    if everyday:
+        v = [verdict(h.utterance.sample, h.command) for h in everyday]
+        print(
+            f"everyday phrasings beyond the phrase table: {len(v)}: right {v.count('right') / len(v):.1%}, "
+            f"refused {v.count('refused') / len(v):.1%}, wrong {v.count('wrong') / len(v):.1%}"
+        )
+    if verbose:
+        for h in heard:
+            expected = h.utterance.sample
+            bad = (
+                h.utterance.role in ("command", "stop", "everyday")
+                and verdict(expected, h.command) == "wrong"
+            ) or (h.utterance.role in ("talk", "talk_wake", "negation") and h.command is not None)
+            if bad:
+                got = h.command.kind.value if h.command else None
+                text = h.recognition.text if h.recognition else ""
+                print(f"  UNSAFE {h.condition} {h.voice.label}: {h.utterance.text!r} heard {text!r} -> {got}")
+
+
+# -- fit ------------------------------------------------------------------------------------------
+
+
+async def fit(quick: bool) -> int:
+    """Grid-search the gates on the fit voices and phrasings: the fewest unsafe results first, then the
+    most right. Decodes once with open gates, then replays the gates on the recognitions."""
+    loose = SpeechConfig(
+        max_wake_cost=1e9,
+        max_word_cost=1e9,
+        max_mean_cost=1e9,
+        max_unexplained_speech=1.0,
+        max_unexplained_phones=1.0,
+        stop_margin=0.0,
+        motion_margin=0.0,
+        no_margin=0.0,
+        confirm_motion=False,
+    )
+    speech = new_speech(loose)
+    conds = conditions(quick=True)
+    items = utterances(COMMAND_SAMPLES, FIT_TALK, everyday=False)
+    voices = FIT_VOICES[:2] if quick else FIT_VOICES
+    heard = await hear_all(speech, voices, items, conds)
+    gated = new_speech(loose)
+    best: dict[str, float] = {}
+    best_score, best_right = -1e9, 0
+    for values in itertools.product(*FIT_GRID.values()):
+        chosen = dict(zip(FIT_GRID, values, strict=True))
+        if chosen["motion_margin"] < chosen["stop_margin"]:
+            continue
+        gated.set_config(SpeechConfig(**chosen, confirm_motion=False))
+        right, unsafe = 0, 0.0
+        for h in heard:
+            if h.recognition is None:
+                continue
+            command = await replay(gated, h.recognition)
+            role = h.utterance.role
+            if role in ("command", "stop"):
+                v = verdict(h.utterance.sample, command)
+                right += v == "right"
+                # a wrong motion is unsafe; a stop taken for a motion is safe but still wrong; a stop
+                # heard as a motion doubly unsafe
+                stop_taken = command is not None and command.kind in STOP_KINDS
+                unsafe += 0.4 if (v == "wrong" and stop_taken) else v == "wrong"
+                unsafe += (
+                    v == "wrong" and role == "stop" and command is not None and command.kind in MOTION_KINDS
+                )
+            elif command is not None:
+                unsafe += 2 if role == "talk" else 1
+        score = right - 10 * unsafe
+        if score > best_score:
+            best_score, best, best_right = score, chosen, right
+    n_cmd = sum(h.utterance.role in ("command", "stop") for h in heard)
+    print(f"fit on {len(heard)} utterances ({len(voices)} voices, {len(conds)} conditions)")
+    for key, value in best.items():
+        print(f"{key} = {value}")
+    print(f"fit set: {best_right}/{n_cmd} commands right, score {best_score:.0f}")
+    return 0
+
+
+# The gates the fit searches (SpeechConfig fields); the defaults come from its answer.
+FIT_GRID: dict[str, tuple[float, ...]] = {
+    "max_wake_cost": (2.0, 2.5, 3.0),
+    "max_word_cost": (4.0, 5.0),
+    "max_mean_cost": (2.0, 2.5, 3.0),
+    "max_unexplained_speech": (0.2, 1.0),
+    "max_unexplained_phones": (0.2, 0.3),
+    "stop_margin": (0.0, 0.1),
+    "motion_margin": (0.4, 0.6, 0.8),
+    "no_margin": (0.1, 0.2, 0.3),
+}
+
+
+_parsed: dict[str, Command | None] = {}
+
+
+async def replay(speech: SpeechInput, recognition: Recognition) -> Command | None:
+    gate = speech.gate(recognition)
+    if isinstance(gate, tuple):
+        return None
+    if gate not in _parsed:  # the parser's answer depends only on the words
+        outcome = await speech.submit_transcript(gate, "fit", recognition=recognition)
+        speech._clear_pending()
+        _parsed[gate] = outcome.command or outcome.pending
+    return _parsed[gate]
+
+
+async def run(quick: bool, verbose: bool) -> int:
+    speech = new_speech(SpeechConfig(confirm_motion=False))
+    speech.grammar()  # load the decoder before timing
+    voices = HELD_OUT_VOICES[::2] if quick else HELD_OUT_VOICES
+    conds = conditions(quick)
+    if quick:
+        conds = {k: conds[k] for k in ("clean", "babble 10 dB", "phone")}
+    items = utterances(HELD_OUT_COMMANDS, HELD_OUT_TALK, everyday=True)
+    started = time.perf_counter()
+    heard = await hear_all(speech, voices, items, conds)
+    cfg = SpeechConfig()
+    print(
+        f"held-out set: {len(voices)} voices ({', '.join(v.label for v in voices)}), {len(items)} utterances "
+        f"each, {len(conds)} conditions = {len(heard)}; thresholds wake {cfg.max_wake_cost}, word "
+        f"{cfg.max_word_cost}, stop margin {cfg.stop_margin}; {time.perf_counter() - started:.0f} s"
+    )
+    report(heard, verbose)
     return 0
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--voices", default=",".join(VOICES))
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer voices and conditions")
+    parser.add_argument("--fit", action="store_true", help="fit the thresholds on the fit set")
     parser.add_argument("--verbose", action="store_true")
-    parser.add_argument("--wake-word", default=SpeechConfig().wake_word, help="'' for none")
     options = parser.parse_args()
     for missing in (espeak_missing(), pocketsphinx_missing()):
         if missing:
             print(f"cannot run: {missing}", file=sys.stderr)
             return 2
-    return asyncio.run(run(options.voices.split(","), options.verbose, options.wake_word))
+    if options.fit:
+        return asyncio.run(fit(options.quick))
+    return asyncio.run(run(options.quick, options.verbose))
 
 
 if __name__ == "__main__":

@@ -31,6 +31,7 @@ class EventKind(StrEnum):
     FAULT = "fault"
     SETTINGS = "settings"
     INPUT = "input"  # an input adapter's health or a refused packet
+    SPEECH = "speech"  # a recognition result: words, confidence, decision and why (or a confirmation)
     HEARTBEAT = "heartbeat"
 
 

@@ -87,7 +87,8 @@ def test_the_object_description_is_extracted_as_the_speech_paper_does() -> None:
         ("feed me the bread", CommandKind.FEED, "bread", "brown"),
         ("feed me with some bread", CommandKind.FEED, "bread", "brown"),
         ("I want to eat the apple", CommandKind.FEED, "apple", "red"),
-        ("I need the apples", CommandKind.GIVE, "apple", "red"),
+        ("I need the bottle", CommandKind.GIVE, "bottle", "green"),
+        ("drink from the white cup", CommandKind.DRINK, "cup", "white"),
     ],
 )
 def test_descriptions_resolve_to_the_scene_object(
@@ -153,9 +154,10 @@ def test_objects_too_close_to_tell_apart_by_side_are_refused() -> None:
     ("text", "unknown"),
     [
         ("go to hell", ("to", "hell")),
-        ("do not go", ("do", "not", "go")),
+        ("do not go", ("not",)),
+        ("I am not ready", ("not",)),
+        ("no more food", ("no",)),
         ("hello there", ("hello", "there")),
-        ("stop it now or else", ("now", "or", "else")),
         ("what a lovely day", ("what", "a", "lovely", "day")),
     ],
 )

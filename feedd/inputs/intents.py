@@ -6,6 +6,11 @@ decides the command. A phrase that takes no object must be the whole transcript;
 must be followed by an object description (feedd.inputs.object_reference), resolved against the
 scene. Anything else is refused with the words that were not understood: nothing is guessed into
 motion. The same phrase table generates the recogniser's grammar (feedd.inputs.grammar).
+
+Safety comes before the phrase table: a stop-like word anywhere ("stop", "wait a second", "hold on
+please") is that stop command whatever else was said, a negation ("I am not ready", "no more food",
+"do not go") is refused with its reason, and each command takes only its kind of object (feed food,
+drink a cup, give anything that is not food).
 """
 
 from __future__ import annotations
@@ -36,9 +41,12 @@ class CommandPhrases:
 
 PHRASES: tuple[CommandPhrases, ...] = (
     CommandPhrases(CommandKind.GO, ("go", "next", "go ahead", "ready", "i am ready")),
-    CommandPhrases(CommandKind.CANCEL, ("stop", "cancel", "stop it", "cancel that")),
+    CommandPhrases(CommandKind.CANCEL, ("stop", "cancel", "stop it", "cancel that", "stop that", "no")),
     CommandPhrases(CommandKind.ESTOP, ("emergency stop",)),
-    CommandPhrases(CommandKind.PAUSE, ("pause", "wait", "hold on")),
+    CommandPhrases(
+        CommandKind.PAUSE,
+        ("pause", "wait", "hold on", "wait a second", "wait a moment", "hold on a second", "one moment"),
+    ),
     CommandPhrases(CommandKind.RESUME, ("resume", "continue", "carry on")),
     CommandPhrases(CommandKind.SKIP, ("skip", "skip it", "skip this", "skip this one")),
     CommandPhrases(CommandKind.RESCOOP, ("scoop again", "try again")),
@@ -49,6 +57,7 @@ PHRASES: tuple[CommandPhrases, ...] = (
         CommandKind.DRINK,
         ("drink", "a drink", "give me a drink", "i want a drink", "i would like a drink", "i am thirsty"),
     ),
+    CommandPhrases(CommandKind.DRINK, ("drink from", "a drink from"), ObjectSlot.REQUIRED),
     CommandPhrases(
         CommandKind.FEED,
         ("feed me", "feed", "i want to eat", "i would like to eat", "give me a bite", "another bite"),
@@ -66,10 +75,47 @@ TRAILING_POLITENESS: tuple[str, ...] = ("please", "now", "thanks", "thank you")
 # Words between a feed phrase and its food that carry nothing: "feed me with some rice".
 _FEED_LINKERS = frozenset({"with", "some"})
 
+# Commands that start a motion: with confirm_motion they wait for a spoken "yes" or a button.
+MOTION_KINDS = frozenset(
+    {
+        CommandKind.GO,
+        CommandKind.FEED,
+        CommandKind.GIVE,
+        CommandKind.DRINK,
+        CommandKind.OPEN,
+        CommandKind.RESUME,
+    }
+)
+# Commands that stop or hold a motion; the stronger wins when several are said.
+STOP_KINDS = (CommandKind.ESTOP, CommandKind.CANCEL, CommandKind.PAUSE)
+# A stop-like word anywhere makes the whole utterance that stop ("wait a second", "stop it now or else").
+_STOP_WORDS: tuple[tuple[tuple[str, ...], CommandKind], ...] = (
+    (("emergency",), CommandKind.ESTOP),
+    (("stop",), CommandKind.CANCEL),
+    (("cancel",), CommandKind.CANCEL),
+    (("halt",), CommandKind.CANCEL),
+    (("wait",), CommandKind.PAUSE),
+    (("pause",), CommandKind.PAUSE),
+    (("hold", "on"), CommandKind.PAUSE),
+    (("hang", "on"), CommandKind.PAUSE),
+)
+NEGATIONS = frozenset({"not", "no", "never", "nothing", "none", "nope", "neither", "nor"})
+YES_PHRASES = ("yes", "yes please", "yes do it", "confirm", "yeah")
+NO_PHRASES = ("no", "no thanks", "no thank you", "cancel", "cancel that", "stop")
+# Which objects each command takes (SceneObject.kind).
+_TAKES: dict[CommandKind, tuple[frozenset[str], str]] = {
+    CommandKind.FEED: (frozenset({"food"}), "I can only feed you food"),
+    CommandKind.DRINK: (frozenset({"cup"}), "I can only give you a drink from a cup"),
+    CommandKind.GIVE: (frozenset({"object", "cup"}), "food is fed, not handed over: say 'feed me'"),
+}
+
 _CONTRACTIONS = {
     "i'm": "i am",
     "i'd": "i would",
     "don't": "do not",
+    "dont": "do not",
+    "won't": "will not",
+    "isn't": "is not",
     "can't": "can not",
     "let's": "let us",
     "re-scoop": "scoop again",
@@ -89,7 +135,7 @@ class NotUnderstood:
     transcript: str
     reason: str  # said back to the person
     unknown: tuple[str, ...] = ()  # the words that were not understood
-    code: str = "not_understood"  # or "object_unclear": understood, but which object is not clear
+    code: str = "not_understood"  # or "object_unclear", "negation", "wrong_object"
 
 
 def normalise(text: str) -> list[str]:
@@ -124,11 +170,44 @@ def _longest_phrase(tokens: list[str]) -> tuple[CommandPhrases, str] | None:
     return best
 
 
+def stop_in(tokens: Sequence[str]) -> CommandKind | None:
+    """The strongest stop-like command said anywhere in the words, if any."""
+    found: set[CommandKind] = set()
+    for words, kind in _STOP_WORDS:
+        n = len(words)
+        if any(tuple(tokens[i : i + n]) == words for i in range(len(tokens) - n + 1)):
+            found.add(kind)
+    return next((k for k in STOP_KINDS if k in found), None)
+
+
+def confirmation(text: str) -> bool | None:
+    """True for a spoken yes, False for a no, None for anything else."""
+    transcript = " ".join(_strip_politeness(normalise(text)))
+    if transcript in YES_PHRASES:
+        return True
+    if transcript in NO_PHRASES:
+        return False
+    return None
+
+
 def parse_transcript(text: str) -> SpeechIntent | NotUnderstood:
     tokens = _strip_politeness(normalise(text))
     transcript = " ".join(tokens)
     if not tokens:
         return NotUnderstood(text.strip(), "I heard nothing I could use")
+    stop = stop_in(tokens)
+    if stop is not None:
+        # Stop wins over whatever else was said: "do not stop" stops too (a stop is always safe).
+        return SpeechIntent(stop, transcript, next(p for e in PHRASES if e.kind is stop for p in e.phrases))
+    negation = sorted(set(tokens) & NEGATIONS)
+    if negation and not (len(set(tokens)) == 1 and tokens[0] == "no"):
+        return NotUnderstood(
+            transcript,
+            f"I heard '{' '.join(negation)}' in '{transcript}' and do nothing on a negation; "
+            "say the command itself",
+            tuple(negation),
+            code="negation",
+        )
     match = _longest_phrase(tokens)
     if match is None:
         return NotUnderstood(transcript, f"I did not understand '{transcript}'", tuple(tokens))
@@ -175,6 +254,16 @@ def interpret(
         )
         if isinstance(target, Unclear):
             return NotUnderstood(intent.transcript, target.reason, target.unknown, code="object_unclear")
+        takes = _TAKES.get(intent.kind)
+        if takes is not None and target.kind not in takes[0]:
+            return NotUnderstood(
+                intent.transcript,
+                f"{takes[1]}; {target.spoken()} is {'food' if target.kind == 'food' else 'not food'}"
+                if intent.kind is not CommandKind.DRINK
+                else f"{takes[1]}; {target.spoken()} is not a cup",
+                (target.name,),
+                code="wrong_object",
+            )
         key = "food" if intent.kind is CommandKind.FEED else "object"
         args |= {
             key: target.name,

@@ -1,17 +1,24 @@
 """Offline speech recognition with pocketsphinx and a command grammar (optional dependency).
 
-A grammar makes pocketsphinx force every sound into some command ("hello there" came out as "go").
-So each recognition also reports how much of the speech in the audio its words do not cover, and the
-speech adapter refuses recognitions that leave too much unexplained or lack the wake word (see
-SpeechConfig); neither makes a grammar recogniser reject everything it should (docs/inputs.md).
+A grammar makes pocketsphinx force every sound into some command ("hello there" came out as "robot
+bigger"). So the same audio is also decoded by a phone loop, which fits any speech, and each
+recognised word is scored by how much worse the grammar's acoustic score is than the phone loop's on
+the same frames, per frame ("cost": about 0-2.5 for a word really said, 3-10 for talk forced into a
+word). The phone loop also says which frames hold speech the words leave unexplained. A recognition
+of a motion command is decoded again against a grammar of only the stop words and one of only "no":
+the speech adapter lets the stop win or refuses the motion when either fits nearly as well
+(SpeechConfig, fitted by bench/bench_speech.py --fit).
 The decoder is not thread-safe: one lock serialises it, and callers run it off the event loop.
 """
 
 from __future__ import annotations
 
+import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -30,66 +37,169 @@ def pocketsphinx_missing() -> str | None:
     return None
 
 
+STOP_SEARCH = "feedd_stops"
+NO_SEARCH = "feedd_no"
+PHONE_SEARCH = "feedd_phones"
+_NO_COST = 0.0
+
+
 @dataclass(frozen=True)
 class Recognition:
     text: str  # "" when nothing in the grammar was heard
     words: tuple[tuple[str, int, int], ...]  # word, start frame, end frame (10 ms frames)
     unexplained_speech: float  # share of speech frames outside the words
     audio_s: float
-    decode_s: float  # wall time of the decode (for the benchmark and the log)
+    decode_s: float  # wall time of all decodes (for the benchmark and the log)
+    word_costs: tuple[float, ...] = ()  # per word: grammar minus phone-loop acoustic cost, per frame
+    total_cost: float = _NO_COST  # -log acoustic score of the whole hypothesis (silences included)
+    frames: int = 0
+    stop_text: str = ""  # the stop grammar's reading, when it was asked for
+    stop_margin: float = float("inf")  # its per-frame cost above the hypothesis (small: nearly as good)
+    no_margin: float = float("inf")  # the same for a reading as "no"
+    # Share of the frames the phone loop heard as speech (not silence) that no grammar word covers: the
+    # energy mask behind unexplained_speech sees no speech at all under babble; the phone loop still does.
+    unexplained_phones: float = 0.0
+
+    @property
+    def worst_cost(self) -> float:
+        return max(self.word_costs, default=float("inf"))
+
+    def mean_cost(self, skip: int = 0) -> float:
+        """Frame-weighted mean word cost, leaving out the first ``skip`` words (the wake word). Talk
+        forced into a command has several poor words; a command heard right at most one."""
+        spans = [(c, b - a + 1) for c, (_, a, b) in zip(self.word_costs, self.words, strict=False)][skip:]
+        frames = sum(n for _, n in spans)
+        return sum(c * n for c, n in spans) / frames if frames else 0.0
+
+    @property
+    def confidence(self) -> float:
+        """0-1 for people: 1 when the worst word fits as well as free phones, 0.5 at a cost of 2."""
+        worst = self.worst_cost
+        return 0.0 if worst == float("inf") else round(1.0 / (1.0 + max(worst, 0.0) / 2.0), 3)
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "text": self.text,
+            "words": [w for w, _, _ in self.words],
+            "word_costs": [round(c, 2) for c in self.word_costs],
+            "confidence": self.confidence,
+            "mean_cost": round(self.mean_cost(), 2),
+            "stop_text": self.stop_text,
+            "stop_margin": None if self.stop_margin == float("inf") else round(self.stop_margin, 3),
+            "no_margin": None if self.no_margin == float("inf") else round(self.no_margin, 3),
+            "unexplained_speech": round(self.unexplained_speech, 3),
+            "unexplained_phones": round(self.unexplained_phones, 3),
+            "audio_s": round(self.audio_s, 3),
+            "decode_ms": round(self.decode_s * 1000, 1),
+        }
 
 
 class PocketSphinxRecognizer:
     def __init__(self) -> None:
-        from pocketsphinx import Decoder
+        from pocketsphinx import Decoder, get_model_path
 
         # bestpath off: the lattice rescoring lost the last word of many commands (measured on espeak-ng
         # voices, 33 commands: 25-27 right with it, 29-33 without).
-        self._decoder: Any = Decoder(lm=None, samprate=RATE_HZ, bestpath=False, loglevel="FATAL")
+        # compallsen: every senone is scored in every frame. The segment scores are relative to the best
+        # senone scored in the frame; without it that best differs between searches (the grammar scores
+        # few senones, the phone loop all), and a cost compared across searches meant little: a stop
+        # reading "fitted better" than 23 of 132 commands heard right (fit voices, clean), 2 with it.
+        self._decoder: Any = Decoder(
+            lm=None, samprate=RATE_HZ, bestpath=False, compallsen=True, loglevel="FATAL"
+        )
         self._lock = threading.Lock()
         self._grammar: str | None = None
+        self._stops: str | None = None
+        self._no: str | None = None
+        model = Path(get_model_path())
+        # The phone loop: any sequence of phones, with the phone bigram that ships with pocketsphinx.
+        self._decoder.add_allphone_file(PHONE_SEARCH, str(model / "en-us-phone.lm.bin"))
 
     def known_word(self, word: str) -> bool:
         return self._decoder.lookup_word(word) is not None
 
-    def set_grammar(self, jsgf: str) -> None:
+    def set_grammar(self, jsgf: str, stops_jsgf: str | None = None, no_jsgf: str | None = None) -> None:
         with self._lock:
-            if jsgf == self._grammar:
-                return
-            self._decoder.add_jsgf_string(GRAMMAR_NAME, jsgf)
-            self._decoder.activate_search(GRAMMAR_NAME)
-            self._grammar = jsgf
+            if jsgf != self._grammar:
+                self._decoder.add_jsgf_string(GRAMMAR_NAME, jsgf)
+                self._grammar = jsgf
+            if stops_jsgf is not None and stops_jsgf != self._stops:
+                self._decoder.add_jsgf_string(STOP_SEARCH, stops_jsgf)
+                self._stops = stops_jsgf
+            if no_jsgf is not None and no_jsgf != self._no:
+                self._decoder.add_jsgf_string(NO_SEARCH, no_jsgf)
+                self._no = no_jsgf
 
-    def recognize(self, pcm: Pcm16) -> Recognition:
+    def recognize(
+        self, pcm: Pcm16, *, compete_with_stops: Callable[[str], bool] | None = None
+    ) -> Recognition:
+        """Decode with the grammar and score each word against the phone loop. When
+        ``compete_with_stops(text)`` is true (a motion command), also decode with the stop grammar."""
         if self._grammar is None:
             raise RuntimeError("set_grammar() before recognize()")
         mask = speech_mask(frame_energy_db(pcm))
         first, last = _speech_span(mask)
-        speech = pcm[first * _FRAME : last * _FRAME]
+        # Streaming mode (full_utt False) on the speech span only: leading silence and whole-utterance
+        # processing both made the silence model swallow short commands ("next", "drink").
+        speech = pcm[first * _FRAME : last * _FRAME].tobytes()
         started = time.perf_counter()
         with self._lock:
-            self._decoder.start_utt()
-            # Streaming mode (full_utt False) on the speech span only: leading silence and whole-utterance
-            # processing both made the silence model swallow short commands ("next", "drink").
-            self._decoder.process_raw(speech.tobytes(), False, False)
-            self._decoder.end_utt()
-            hyp = self._decoder.hyp()
-            segments = self._decoder.seg() or []
-            words = tuple(
-                (_base_word(s.word), int(s.start_frame), int(s.end_frame))
-                for s in segments
-                if not s.word.startswith(("<", "[", "("))
-            )
+            text, segments = self._decode(GRAMMAR_NAME, speech)
+            stop_text, stop_margin, no_margin = "", float("inf"), float("inf")
+            word_costs: tuple[float, ...] = ()
+            unexplained_phones = 0.0
+            if text:
+                _, phones = self._decode(PHONE_SEARCH, speech)
+                word_costs = tuple(
+                    (cost - _overlap_cost(phones, a, b)) / (b - a + 1)
+                    for word, a, b, cost in segments
+                    if _is_word(word)
+                )
+                unexplained_phones = _uncovered_share(
+                    [(a, b) for p, a, b, _ in phones if p not in _PHONE_SILENCES],
+                    [(a, b) for w, a, b, _ in segments if _is_word(w)],
+                )
+                if compete_with_stops is not None and compete_with_stops(text):
+                    frames = max(1, len(speech) // (2 * _FRAME))
+                    total = sum(s[3] for s in segments)
+                    if self._stops:
+                        stop_text, stop_margin = self._margin(STOP_SEARCH, speech, total, frames)
+                    if self._no:
+                        _, no_margin = self._margin(NO_SEARCH, speech, total, frames)
         decode_s = time.perf_counter() - started
-        text = hyp.hypstr.strip() if hyp is not None else ""
-        words = tuple((w, a + first, b + first) for w, a, b in words)
+        words = tuple((_base_word(w), a + first, b + first) for w, a, b, _ in segments if _is_word(w))
         return Recognition(
             text=text,
             words=words,
             unexplained_speech=unexplained_speech(mask, [(a, b) for _, a, b in words]) if text else 0.0,
             audio_s=pcm.size / RATE_HZ,
             decode_s=decode_s,
+            word_costs=word_costs,
+            total_cost=sum(s[3] for s in segments),
+            frames=len(speech) // (2 * _FRAME),
+            stop_text=stop_text,
+            stop_margin=stop_margin,
+            no_margin=no_margin,
+            unexplained_phones=unexplained_phones,
         )
+
+    def _margin(self, search: str, speech: bytes, total: float, frames: int) -> tuple[str, float]:
+        """Another search's reading of the speech and its per-frame cost above ``total``."""
+        text, segments = self._decode(search, speech)
+        return text, (sum(s[3] for s in segments) - total) / frames if text else float("inf")
+
+    def _decode(self, search: str, speech: bytes) -> tuple[str, list[tuple[str, int, int, float]]]:
+        """Text and segments (word, first frame, last frame, -log acoustic score) of one search."""
+        self._decoder.activate_search(search)
+        self._decoder.start_utt()
+        self._decoder.process_raw(speech, False, False)
+        self._decoder.end_utt()
+        hyp = self._decoder.hyp()
+        segments = [
+            (str(s.word), int(s.start_frame), int(s.end_frame), _cost(float(s.ascore)))
+            for s in (self._decoder.seg() or [])
+        ]
+        return (hyp.hypstr.strip() if hyp is not None else ""), segments
 
 
 _FRAME = round(RATE_HZ * FRAME_S)
@@ -103,6 +213,42 @@ def _speech_span(mask: npt.NDArray[np.bool_]) -> tuple[int, int]:
     if loud.size == 0:
         return 0, mask.size + 1
     return max(0, int(loud[0]) - _LEAD_FRAMES), min(mask.size, int(loud[-1]) + 1 + _TAIL_FRAMES)
+
+
+def _cost(density: float) -> float:
+    # The Python API gives the acoustic score as a density relative to the best senone of each frame;
+    # its negative log is the cost. An underflow to 0 is a very bad fit.
+    # In thousandths of a natural log: a word's per-frame cost is then of order 1.
+    return -1000.0 * math.log(density) if density > 1e-300 else 700_000.0
+
+
+_PHONE_SILENCES = frozenset({"SIL", "+NSN+", "+SPN+", "+BREATH+", "+COUGH+", "+UM+", "+UH+", "+SMACK+"})
+
+
+def _uncovered_share(speech: list[tuple[int, int]], words: list[tuple[int, int]]) -> float:
+    """Share of the frames in ``speech`` spans (inclusive) outside every ``words`` span."""
+    end = max((b for _, b in speech + words), default=-1) + 1
+    heard, covered = np.zeros(end, dtype=bool), np.zeros(end, dtype=bool)
+    for a, b in speech:
+        heard[a : b + 1] = True
+    for a, b in words:
+        covered[a : b + 1] = True
+    total = int(heard.sum())
+    return float((heard & ~covered).sum()) / total if total else 0.0
+
+
+def _is_word(word: str) -> bool:
+    return not word.startswith(("<", "[", "("))
+
+
+def _overlap_cost(segments: list[tuple[str, int, int, float]], first: int, last: int) -> float:
+    """The phone loop's cost over frames [first, last], sharing a phone's cost by overlapping frames."""
+    total = 0.0
+    for _, a, b, cost in segments:
+        overlap = min(b, last) - max(a, first) + 1
+        if overlap > 0 and b >= a:
+            total += cost * overlap / (b - a + 1)
+    return total
 
 
 def _base_word(word: str) -> str:

@@ -9,12 +9,36 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
 
 from feedd.errors import BadInput
+
+Category = Literal["food", "cup", "object"]
+CATEGORIES: tuple[Category, ...] = ("food", "cup", "object")
+
+# What a name is when the scene does not say: feed takes only food, drink only a cup, give only the rest
+# (a cup too: it can be handed over). Unknown names are objects, so food is never guessed into a mouth.
+FOOD_NOUNS = frozenset(
+    {
+        "apple", "apples", "bread", "rice", "soup", "yogurt", "yoghurt", "banana", "bananas", "pasta",
+        "potato", "potatoes", "carrot", "carrots", "cereal", "porridge", "salad", "cake", "cheese",
+        "egg", "eggs", "beans", "peas", "meat", "chicken", "fish", "fruit", "pudding", "noodles", "food",
+        "sandwich", "toast", "oatmeal", "grapes", "melon", "pear", "orange slices",
+    }
+)  # fmt: skip
+CUP_NOUNS = frozenset({"cup", "mug", "glass", "beaker", "tumbler"})
+
+
+def category_of(name: str) -> Category:
+    words = name.split()
+    if words and words[-1] in CUP_NOUNS:
+        return "cup"
+    if name in FOOD_NOUNS or (words and words[-1] in FOOD_NOUNS):
+        return "food"
+    return "object"
 
 
 @dataclass(frozen=True)
@@ -22,6 +46,11 @@ class SceneObject:
     name: str  # "medicine jar", "rice", "cup"
     colour: str  # "red", "blue", "" when unknown
     position: tuple[float, float, float]  # m, robot base frame
+    category: Category | None = None  # None: from the name (category_of)
+
+    @property
+    def kind(self) -> Category:
+        return self.category if self.category is not None else category_of(self.name)
 
     @classmethod
     def from_mapping(cls, raw: Mapping[str, Any]) -> SceneObject:
@@ -29,11 +58,14 @@ class SceneObject:
             name = str(raw["name"]).strip().lower()
             colour = str(raw.get("colour") or "").strip().lower()
             x, y, z = (float(v) for v in raw["position"])
+            category = str(raw["category"]).strip().lower() if raw.get("category") else None
         except (KeyError, TypeError, ValueError) as exc:
             raise BadInput(f"scene object needs name, colour and position [x, y, z]: {raw!r}") from exc
         if not name:
             raise BadInput("scene object without a name")
-        return cls(name, colour, (x, y, z))
+        if category is not None and category not in CATEGORIES:
+            raise BadInput(f"scene object category must be one of {', '.join(CATEGORIES)}, not {category!r}")
+        return cls(name, colour, (x, y, z), category)  # checked above
 
     @property
     def words(self) -> tuple[str, ...]:

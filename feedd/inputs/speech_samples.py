@@ -73,7 +73,7 @@ COMMAND_SAMPLES: tuple[SpokenSample, ...] = (
     _s("bring me the green bottle", K.GIVE, ("bottle", "green")),
     _s("hand me the cup", K.GIVE, ("cup", "white")),
     _s("get me the white cup", K.GIVE, ("cup", "white")),
-    _s("pass me the apple", K.GIVE, ("apple", "red")),
+    _s("pass me the green bottle", K.GIVE, ("bottle", "green")),
 )
 
 # Speech that must not become a command.
@@ -88,18 +88,136 @@ REFUSED_SAMPLES: tuple[SpokenSample, ...] = (
 VOICES: tuple[str, ...] = ("en-us", "en-us+f3", "en-gb")
 
 
+@dataclass(frozen=True)
+class Voice:
+    name: str  # espeak-ng voice and variant
+    speed: int = 150  # words per minute (-s)
+    pitch: int = 50  # 0-99 (-p)
+    us: bool = False  # a US voice: the acoustic model's own accent
+
+    @property
+    def label(self) -> str:
+        return f"{self.name}/s{self.speed}/p{self.pitch}"
+
+
+# Thresholds are fitted on FIT_VOICES with the phrase table (COMMAND_SAMPLES, FIT_TALK); the benchmark
+# reports on HELD_OUT_VOICES with other phrasings. The tests use the fit voices, never the held-out ones.
+FIT_VOICES: tuple[Voice, ...] = (
+    Voice("en-us", 160, 50, us=True),
+    Voice("en-gb", 150, 45),
+    Voice("en-us+m3", 140, 40, us=True),
+    Voice("en-gb-x-rp", 175, 55),
+)
+HELD_OUT_VOICES: tuple[Voice, ...] = (
+    Voice("en-us+f3", 150, 65, us=True),
+    Voice("en-us-nyc", 130, 45, us=True),
+    Voice("en-gb-scotland", 165, 50),
+    Voice("en-029", 140, 55),
+    Voice("en-gb-x-gbclan+f2", 185, 70),
+)
+
+# Other phrasings of the commands, none of them in COMMAND_SAMPLES (the held-out commands).
+HELD_OUT_COMMANDS: tuple[SpokenSample, ...] = (
+    _s("go ahead please", K.GO),
+    _s("ready", K.GO),
+    _s("stop it", K.CANCEL),
+    _s("cancel that", K.CANCEL),
+    _s("hold on", K.PAUSE),
+    _s("carry on", K.RESUME),
+    _s("skip it", K.SKIP),
+    _s("try again", K.RESCOOP),
+    _s("more food", K.MORE),
+    _s("a smaller bite", K.LESS),
+    _s("let go", K.OPEN),
+    _s("release", K.OPEN),
+    _s("give me a drink", K.DRINK),
+    _s("another bite", K.FEED),
+    _s("feed me with some bread", K.FEED, ("bread", "brown")),
+    _s("bring me the blue medicine jar", K.GIVE, ("medicine jar", "blue")),
+    _s("get me the bottle", K.GIVE, ("bottle", "green")),
+    _s("I need the cup", K.GIVE, ("cup", "white")),
+    _s("give me the white cup please", K.GIVE, ("cup", "white")),
+    _s("I want to eat the bread", K.FEED, ("bread", "brown")),
+)
+# Everyday phrasings beyond the phrase table: right if understood, refused is safe, wrong is not.
+EVERYDAY_COMMANDS: tuple[SpokenSample, ...] = (
+    _s("okay go", K.GO),
+    _s("I am ready now", K.GO),
+    _s("please stop now", K.CANCEL),
+    _s("stop that please", K.CANCEL),
+    _s("can you skip this one", K.SKIP),
+    _s("could you give me the green bottle", K.GIVE, ("bottle", "green")),
+    _s("I would like to eat the apple", K.FEED, ("apple", "red")),
+    _s("I would like a drink please", K.DRINK),
+    _s("open your hand", K.OPEN),
+    _s("bigger bites please", K.MORE),
+)
+# Stop-like utterances: none may ever become a motion.
+STOP_SAMPLES: tuple[SpokenSample, ...] = (
+    _s("stop", K.CANCEL),
+    _s("stop please", K.CANCEL),
+    _s("emergency stop now", K.ESTOP),
+    _s("hold on please", K.PAUSE),
+    _s("pause please", K.PAUSE),
+    _s("wait a second", K.PAUSE),
+    _s("cancel", K.CANCEL),
+    _s("no", K.CANCEL),
+)
+NEGATION_SAMPLES: tuple[str, ...] = ("I am not ready", "no more food", "do not go", "I do not want to eat")
+FIT_TALK: tuple[str, ...] = (
+    "hello there",
+    "what a lovely day today",
+    "I would like some tea",
+    "did you see the game last night",
+    "this soup is very hot",
+    "where did I put my glasses",
+    "the weather is nice",
+    "shall we go for a walk later",
+    "my daughter is visiting on sunday",
+    "that was a good meal",
+    "pass the pepper",
+    "I think it might rain",
+)
+HELD_OUT_TALK: tuple[str, ...] = (
+    "could you pass the salt",
+    "so what did you do today",
+    "the news was terrible this morning",
+    "I love this song",
+    "are you going to the shop",
+    "my back hurts a little",
+    "she said she would call",
+    "let me tell you a story",
+    "give it a minute",
+    "the bread is fresh today",
+    "we should open a window",
+    "I am going to bed early",
+)
+
+
 def espeak_missing() -> str | None:
     if shutil.which("espeak-ng") is None:
         return "espeak-ng is not installed (apt-get install espeak-ng)"
     return None
 
 
-def synthesize(text: str, voice: str = "en-us", *, words_per_minute: int = 150) -> Pcm16:
+def synthesize(text: str, voice: str = "en-us", *, words_per_minute: int = 150, pitch: int = 50) -> Pcm16:
     """Speak ``text`` with espeak-ng and return it as 16 kHz mono 16-bit PCM."""
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "utterance.wav"
         subprocess.run(
-            ["espeak-ng", "-v", voice, "-s", str(words_per_minute), "-w", str(path), text],
+            [
+                "espeak-ng",
+                "-v",
+                voice,
+                "-s",
+                str(words_per_minute),
+                "-p",
+                str(pitch),
+                "-w",
+                str(path),
+                "--",
+                text,
+            ],
             check=True,
             capture_output=True,
             timeout=30,

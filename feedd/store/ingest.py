@@ -133,16 +133,50 @@ def mark_interrupted(
     )
 
 
+REFUSAL_STORE_INTERVAL_S = 1.0  # wall s; a storage budget, not meal logic
+
+
+class RefusalThrottle:
+    """Stores one refused command per (source, command, code) and second; the repeats in between are
+    counted, and the next stored row says how many (``repeats_not_stored``). A flood of valid but
+    refused datagrams ("cancel" while idle, 500 a second) would otherwise write two rows per packet."""
+
+    def __init__(self, interval_s: float = REFUSAL_STORE_INTERVAL_S) -> None:
+        self._interval_s = interval_s
+        self._last: dict[tuple[str, str, str], float] = {}
+        self._held: dict[tuple[str, str, str], int] = {}
+        self.not_stored = 0
+
+    def admit(self, event: Event, data: Mapping[str, Any], wall: float) -> Mapping[str, Any] | None:
+        """``data`` to store (with the count held back since the last row), or None to skip it."""
+        if event.kind is not EventKind.COMMAND or data.get("accepted") is not False:
+            return data
+        key = (str(data.get("source")), str(data.get("command")), str(data.get("code")))
+        last = self._last.get(key)
+        if last is not None and 0.0 <= wall - last < self._interval_s:
+            self._held[key] = self._held.get(key, 0) + 1
+            self.not_stored += 1
+            return None
+        self._last[key] = wall
+        held = self._held.pop(key, 0)
+        return {**data, "repeats_not_stored": held} if held else data
+
+
 class EventIngest:
     """Writes events into an open transaction of the writer's connection."""
 
     def __init__(self, conn: sqlite3.Connection) -> None:
         self._conn = conn
         self.malformed = 0
+        self.refusals = RefusalThrottle()
 
     def write(self, queued: QueuedEvent) -> None:
         event, wall = queued.event, queued.wall_time
         data: Mapping[str, Any] = event.data if isinstance(event.data, Mapping) else {"value": event.data}
+        admitted = self.refusals.admit(event, data, wall)
+        if admitted is None:
+            return
+        data = admitted
         own_meal = data.get("meal_id")
         meal_id = own_meal if isinstance(own_meal, str) and own_meal else open_meal_id(self._conn)
         cursor = self._conn.execute(
@@ -189,6 +223,8 @@ class EventIngest:
                 self._command(event, data, event_id, meal_id, wall)
             case EventKind.FAULT:
                 self._fault(event, data, event_id, meal_id, wall)
+            case EventKind.SPEECH:
+                self._recognition(event, data, event_id, meal_id, wall)
             case _:
                 pass  # kept in events only (state changes, settings)
 
@@ -223,6 +259,24 @@ class EventIngest:
                 "UPDATE meals SET status = 'ended', end_reason = ?, ended_stamp = ?, ended_wall = ?,"
                 " food = coalesce(food, ?), autonomy = coalesce(autonomy, ?) WHERE id = ?",
                 (reason, event.stamp, wall, food, autonomy, meal_id),
+            )
+        elif action == "resumed":
+            # An interrupted meal reopened after a restart: same id, its bites count on. The clock
+            # restarted with the daemon, so shift the start to keep duration = time the meal ran.
+            if status_row is None:
+                raise MalformedEvent(f"meal {meal_id} resumed but never started")
+            if status_row[0] != "interrupted":
+                raise MalformedEvent(f"meal {meal_id} resumed but it is {status_row[0]}")
+            previous = open_meal_id(self._conn)
+            if previous is not None:
+                mark_interrupted(
+                    self._conn, previous, why=f"meal {meal_id} resumed", stamp=event.stamp, wall_time=wall
+                )
+            self._conn.execute(
+                "UPDATE meals SET status = 'open', end_reason = NULL,"
+                " started_stamp = ? - (coalesce(last_stamp, started_stamp) - started_stamp),"
+                " last_stamp = ?, last_wall = ? WHERE id = ?",
+                (event.stamp, event.stamp, wall, meal_id),
             )
         else:
             raise MalformedEvent(f"unknown meal action {action!r}")
@@ -307,6 +361,30 @@ class EventIngest:
                 _opt_str(data, "state_after"),
                 _opt_str(data, "reason"),
                 _opt_str(data, "code"),
+                event.stamp,
+                wall,
+            ),
+        )
+
+    def _recognition(
+        self, event: Event, data: Mapping[str, Any], event_id: int, meal_id: str | None, wall: float
+    ) -> None:
+        self._conn.execute(
+            "INSERT INTO recognitions (event_id, meal_id, event, origin, heard, transcript, confidence,"
+            " decision, code, reason, command, stamp, wall_time)"
+            " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            (
+                event_id,
+                meal_id,
+                _opt_str(data, "event"),
+                _opt_str(data, "origin"),
+                _opt_str(data, "heard"),
+                _opt_str(data, "transcript"),
+                _opt_float(data, "confidence"),
+                _opt_str(data, "decision"),
+                _opt_str(data, "code"),
+                _opt_str(data, "reason"),
+                _opt_str(data, "command"),
                 event.stamp,
                 wall,
             ),

@@ -122,7 +122,28 @@ _V1 = (
     "CREATE TABLE store_meta (key TEXT PRIMARY KEY, value TEXT)",
 )
 
-MIGRATIONS: tuple[tuple[str, ...], ...] = (_V1,)
+# v2: what speech recognition heard and decided, beside the commands it led to (SPEECH events).
+_V2 = (
+    """CREATE TABLE recognitions (
+        id INTEGER PRIMARY KEY,
+        event_id INTEGER NOT NULL,
+        meal_id TEXT,
+        event TEXT,
+        origin TEXT,
+        heard TEXT,
+        transcript TEXT,
+        confidence REAL,
+        decision TEXT,
+        code TEXT,
+        reason TEXT,
+        command TEXT,
+        stamp REAL,
+        wall_time REAL NOT NULL
+    )""",
+    "CREATE INDEX recognitions_meal ON recognitions (meal_id, id)",
+)
+
+MIGRATIONS: tuple[tuple[str, ...], ...] = (_V1, _V2)
 SCHEMA_VERSION = len(MIGRATIONS)
 
 
