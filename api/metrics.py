@@ -10,7 +10,6 @@ import asyncio
 import contextlib
 import time
 from collections.abc import Callable, Iterable
-from typing import Any
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
@@ -30,16 +29,29 @@ class _ControllerCollector(Collector):
         self._daemon = daemon
 
     def collect(self) -> Iterable[Metric]:
-        controller: Any = self._daemon.controller
+        status = self._daemon.controller.status()
+        loop = status.get("health", {}).get("loop", {})  # the public tick health, not controller fields
         ticks = CounterMetricFamily("feedd_control_ticks", "Control ticks run since the daemon started.")
-        ticks.add_metric([], float(getattr(controller, "tick_count", 0)))
+        ticks.add_metric([], float(loop.get("ticks", 0)))
         yield ticks
         overruns = CounterMetricFamily(
-            "feedd_control_tick_overruns", "Control ticks that took longer than their period."
+            "feedd_control_tick_overruns", "Control ticks whose own compute took longer than their period."
         )
-        overruns.add_metric([], float(getattr(controller, "tick_overruns", 0)))
+        overruns.add_metric([], float(loop.get("tick_overruns", 0)))
         yield overruns
-        status = controller.status()
+        late = CounterMetricFamily(
+            "feedd_control_ticks_late", "Real-time ticks that woke more than one period after their schedule."
+        )
+        late.add_metric([], float(loop.get("tick_late", 0)))
+        yield late
+        lag = GaugeMetricFamily(
+            "feedd_control_tick_lag_seconds",
+            "How late real-time ticks woke against their schedule (recent window), s.",
+            labels=["quantile"],
+        )
+        for label, key in (("0.5", "lag_p50_s"), ("0.99", "lag_p99_s"), ("1", "lag_max_s")):
+            lag.add_metric([label], float(loop.get(key, 0.0)))
+        yield lag
         clock = GaugeMetricFamily("feedd_clock_seconds", "The daemon's clock (sim time for the sim), s.")
         clock.add_metric([], float(status.get("clock", 0.0)))
         yield clock

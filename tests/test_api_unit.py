@@ -131,7 +131,18 @@ class FakeController:
                 "path_length_m": 0.0,
             },
             "mouth": None,
-            "health": {"arm": "ok", "cameras": {"scene": "ok", "spoon": "ok"}},
+            "health": {
+                "arm": "ok",
+                "cameras": {"scene": "ok", "spoon": "ok"},
+                "loop": {
+                    "ticks": 10,
+                    "tick_overruns": 0,
+                    "tick_late": 2,
+                    "lag_p50_s": 0.001,
+                    "lag_p99_s": 0.004,
+                    "lag_max_s": 0.02,
+                },
+            },
             "ticks": 10,
         }
 
@@ -639,7 +650,9 @@ async def test_metrics_count_commands_and_bites(served: Served) -> None:
     assert 'feedd_bites_total{result="taken"} 1.0' in text
     assert "feedd_rescoops_total 2.0" in text
     assert 'feedd_state_duration_seconds_count{state="acquiring"} 1.0' in text
-    assert "feedd_control_ticks_total" in text
+    assert "feedd_control_ticks_total 10.0" in text
+    assert "feedd_control_ticks_late_total 2.0" in text  # the loop's lateness, from the public status
+    assert 'feedd_control_tick_lag_seconds{quantile="0.99"} 0.004' in text
 
 
 # ---------------------------------------------------------------------------------------------- serving
