@@ -22,6 +22,7 @@ from sim.cameras import SimCamera
 from sim.engine import SimEngine
 from sim.faults import SimFaults
 from sim.kinematics import shared_kinematics
+from sim.objects import ObjectTruth
 from sim.scene import TruthSnapshot
 from sim.settings import parse_settings
 
@@ -63,6 +64,10 @@ class SimTruth:
 
     def bites(self) -> int:
         return self._engine.truth().bites
+
+    def objects(self) -> tuple[ObjectTruth, ...]:
+        """The table's objects where they really are: for evaluation, never for a decision."""
+        return self._engine.truth().objects
 
 
 @functools.lru_cache(maxsize=1)

@@ -26,7 +26,7 @@ import numpy as np
 from feedd.drivers.protocol import DriverError, FloatArray, Health, HealthReport
 from sim.arm import ArmSlots, CommandWatchdog
 from sim.cameras import CameraSlot
-from sim.scene import SimWorld, TruthSnapshot, scene_camera_spec, spoon_camera_spec
+from sim.scene import SimWorld, TruthSnapshot, scene_camera_spec, spoon_camera_spec, workspace_camera_spec
 from sim.settings import SimSettings
 
 T = TypeVar("T")
@@ -52,6 +52,7 @@ class SimEngine:
         self.camera_slots = {
             "scene": CameraSlot(scene_camera_spec(settings), settings.scene_camera.rate_hz),
             "spoon": CameraSlot(spoon_camera_spec(settings), settings.spoon_camera.rate_hz),
+            "workspace": CameraSlot(workspace_camera_spec(settings), settings.workspace_camera.rate_hz),
         }
         self._jobs: queue.SimpleQueue[_Job | None] = queue.SimpleQueue()
         self._submit_lock = threading.Lock()  # no job can slip in behind the stop marker

@@ -19,6 +19,7 @@ from sim import world
 from sim.arm import ArmBody, ArmSlots
 from sim.cameras import CameraSchedule, CameraSlot, CameraSpec, render
 from sim.food import FOOD_PROFILES, Food, configure_physics, create_bowl, create_table
+from sim.objects import WORKSPACE_CAMERA_EYE, WORKSPACE_CAMERA_TARGET, ObjectTruth, TableObjects
 from sim.person import BiteWatcher, Person, head_motion
 from sim.settings import SimSettings
 
@@ -33,6 +34,7 @@ class TruthSnapshot:
     grams_eaten: float
     bites: int
     stamp: float
+    objects: tuple[ObjectTruth, ...] = ()  # the table's objects where they are (evaluation only)
 
 
 @dataclass
@@ -74,6 +76,13 @@ def scene_camera_spec(settings: SimSettings) -> CameraSpec:
     )
 
 
+def workspace_camera_spec(settings: SimSettings) -> CameraSpec:
+    cam = settings.workspace_camera
+    return CameraSpec(
+        "workspace", cam.width, cam.height, cam.vertical_fov_deg, near=0.05, far=3.0, with_depth=True
+    )
+
+
 def spoon_camera_spec(settings: SimSettings) -> CameraSpec:
     cam = settings.spoon_camera
     # The bowl is 9 cm from the lens; a 1 cm near plane keeps depth precision where it matters.
@@ -100,6 +109,7 @@ class SimWorld:
         profile = FOOD_PROFILES[settings.food]
         count = profile.count if settings.grain_count is None else settings.grain_count
         self.food = Food(self.client, profile, count, seed)
+        self.objects = TableObjects(self.client, settings.objects)
         self.arm = ArmBody(self.client, arm_slots)
         self.person = Person(self.client, head_motion(settings.head_motion, rng))
         self.bites = BiteWatcher(settings.bite_reach, settings.bite_dwell, settings.bite_still_speed)
@@ -107,6 +117,10 @@ class SimWorld:
         self._camera_slots = camera_slots
         self._schedules = {name: CameraSchedule(slot) for name, slot in camera_slots.items()}
         self._scene_pose = world.look_at_pose(world.SCENE_CAMERA_EYE, world.SCENE_CAMERA_TARGET)
+        self._fixed_camera_poses = {
+            "scene": self._scene_pose,
+            "workspace": world.look_at_pose(WORKSPACE_CAMERA_EYE, WORKSPACE_CAMERA_TARGET),
+        }
         self._pacer = RealtimePacer() if realtime else None
         self._steps = 0
         self.clock_time = 0.0
@@ -161,7 +175,8 @@ class SimWorld:
             if stall > 0:
                 time.sleep(stall)  # an injected render stall: the physics thread is stuck this long
             started = time.perf_counter()
-            pose = self._scene_pose if name == "scene" else self.arm.spoon_camera_pose()
+            fixed = self._fixed_camera_poses.get(name)
+            pose = fixed if fixed is not None else self.arm.spoon_camera_pose()
             frame = render(self.client, schedule.slot.spec, pose, now, schedule.next_sequence())
             schedule.slot.publish(frame)
             if self.cost is not None:
@@ -174,6 +189,7 @@ class SimWorld:
             grams_eaten=self.food.grams_eaten,
             bites=self.bite_count,
             stamp=self.physics_time,
+            objects=self.objects.truth(),
         )
 
     def tool_pose(self) -> FloatArray:

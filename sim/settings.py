@@ -22,6 +22,8 @@ _STRICT = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=Fal
 
 HeadMotionKind = Literal["still", "drift", "look_around", "lean_in"]
 FoodKind = Literal["rice", "peanuts"]
+# What stands on the table besides the feeding bowl (sim/objects.py); "none" for a bare table.
+ObjectLayout = Literal["default", "none", "two_red_jars"]
 
 
 class SceneCameraSettings(BaseModel):
@@ -52,6 +54,19 @@ class SpoonCameraSettings(SceneCameraSettings):
     vertical_fov_deg: float = Field(default=60.0, gt=5.0, lt=150.0, description="degrees")
 
 
+class WorkspaceCameraSettings(SceneCameraSettings):
+    """The camera that looks down on the table's objects (sim/objects.py). Off by default: nothing
+    watches the objects while feeding, and a 480x360 frame costs about as much as the scene camera's;
+    the give flow turns it on (set_rate) when it needs the object table. At 45 degrees from 0.77 m a
+    5 cm jar is about 30 px across."""
+
+    width: int = Field(default=480, gt=0, le=1920, description="pixels")
+    height: int = Field(default=360, gt=0, le=1080, description="pixels")
+    rate_hz: float = Field(
+        default=0.0, ge=0.0, le=60.0, description="frames per second of sim time; 0 stops it"
+    )
+
+
 class SimSettings(BaseModel):
     """Defaults chosen for cost on 2 cores: TinyRenderer is the sim's expense (DESIGN.md)."""
 
@@ -73,6 +88,8 @@ class SimSettings(BaseModel):
     )
     scene_camera: SceneCameraSettings = SceneCameraSettings()
     spoon_camera: SpoonCameraSettings = SpoonCameraSettings()
+    objects: ObjectLayout = "default"
+    workspace_camera: WorkspaceCameraSettings = WorkspaceCameraSettings()
     start_joints: list[float] | None = Field(
         default=None,
         min_length=ARM_DOF,
