@@ -16,6 +16,7 @@ import signal
 import statistics
 import sys
 import time
+from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +24,7 @@ from feedd.commands import Command, CommandKind, CommandSource
 from feedd.config import Config, load_config
 from feedd.errors import ConfigError
 from feedd.events import EventKind
-from feedd.meal.machine import State
+from feedd.flows import State
 
 log = logging.getLogger("feedd")
 
@@ -108,7 +109,7 @@ async def run_demo(config: Config, bites: int, *, sim_timeout_per_bite: float = 
     return summary
 
 
-def _waits_for_go(state: State, meal_open: bool, config: Config) -> bool:
+def _waits_for_go(state: StrEnum, meal_open: bool, config: Config) -> bool:
     if config.meal.autonomy.value == "auto":
         return False
     return state is State.AWAITING_GO or (state is State.IDLE and meal_open)

@@ -16,9 +16,9 @@ from feedd.config import Config
 from feedd.drivers.protocol import Driver, DriverOptions
 from feedd.drivers.registry import load_driver_factory
 from feedd.events import EventBus
+from feedd.flows import MealController
+from feedd.flows.feed import TruthProbe
 from feedd.inputs import LslMarkerInput, SpeechInput, SwitchInput, UdpGoBitInput
-from feedd.meal.controller import MealController
-from feedd.meal.evaluation import TruthProbe
 from feedd.store import MealLog
 
 log = logging.getLogger(__name__)

@@ -31,7 +31,7 @@ from api.server import ApiServer
 from feedd.config import load_config, parse_config
 from feedd.daemon import Daemon
 from feedd.errors import ConfigError
-from feedd.meal.machine import State
+from feedd.flows import State
 from tests.test_api_unit import FakeDaemon, Served, make_config
 
 JSON = {"Content-Type": "application/json"}

@@ -154,7 +154,7 @@ async def test_commands_the_state_does_not_take_answer_409_with_reason(live: Liv
         assert bad.status_code == 422 and bad.json()["code"] == "config_invalid"
         status = (await http.get("/api/v1/status")).json()
     assert status["state"] == "idle" and status["moving"] is False and status["waiting_for"] == "start a meal"
-    assert set(status["health"]["cameras"]) == {"scene", "spoon"}
+    assert set(status["health"]["cameras"]) == {"scene", "spoon", "workspace"}
 
 
 async def test_a_transcript_and_a_switch_press_over_http_reach_the_router(live: Live) -> None:

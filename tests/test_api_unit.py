@@ -28,7 +28,7 @@ from feedd.drivers.protocol import Frame as CameraFrame
 from feedd.drivers.protocol import Health, HealthReport, Intrinsics
 from feedd.errors import ConfigError, MotionLocked
 from feedd.events import EventBus, EventKind
-from feedd.meal.machine import DESCRIPTIONS, MOVING, State, refusal_reason
+from feedd.flows import DESCRIPTIONS, MOVING, State, refusal_reason
 from feedd.store import MealLog
 
 # Every POST says it is JSON, even without a body: the API refuses any other (415), so a web page

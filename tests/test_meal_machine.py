@@ -13,8 +13,7 @@ import pytest
 
 from feedd.commands import Command, CommandKind, CommandSource
 from feedd.events import EventBus, EventKind
-from feedd.meal.controller import MealController, MealRun
-from feedd.meal.machine import BUSY, MOVING, NOT_YET, State
+from feedd.flows import BUSY, MOVING, NOT_YET, MealController, MealRun, State
 from tests.fakes import dip_demo, fake_driver, make_config
 
 PAUSABLE = BUSY | {State.AWAITING_GO, State.WAITING_BITE}
@@ -36,7 +35,7 @@ def _force(controller: MealController, state: State) -> None:
         controller.meal.spoon_checked = True
     controller.pending = State.TO_STANDOFF if state is State.AWAITING_GO else None
     controller.paused_from = State.APPROACHING if state is State.PAUSED else None
-    controller._machine.set_state(state.value, model=controller._fsm)
+    controller.force_state(state)
 
 
 @pytest.mark.parametrize("state", list(State))
@@ -171,3 +170,34 @@ async def test_settings_are_locked_while_moving(bite_mode: tuple[MealController,
         controller.update_settings({"max_rescoops": 1})
     assert controller.settings.max_rescoops == 2
     await asyncio.sleep(0)
+
+
+async def test_a_go_during_the_calibration_after_start_meal_is_held_and_taken(
+    bite_mode: tuple[MealController, EventBus],
+) -> None:
+    """README: "press Start meal, then Go". A go that lands while the empty spoon is being checked is
+    held (shown as pending_go) and starts the bite when the check ends, instead of a 409."""
+    controller, bus = bite_mode
+    seen: list[str] = []
+    bus.listen(lambda e: seen.append(e.data["state"]) if e.kind is EventKind.STATE else None)
+    assert (await controller.submit(Command(CommandKind.START_MEAL, CommandSource.HTTP))).accepted
+    assert controller.state is State.CALIBRATING and controller.status()["pending_go"] is False
+    go = await controller.submit(Command(CommandKind.GO, CommandSource.SWITCH))
+    assert go.accepted and go.state_after == State.CALIBRATING.value
+    assert controller.status()["pending_go"] is True
+    await _wait_state(controller, State.ACQUIRING)
+    assert State.IDLE.value not in seen[seen.index(State.CALIBRATING.value) :], "the held go was not taken"
+    assert controller.status()["pending_go"] is False
+    await _wait_state(controller, State.WAITING_BITE)
+
+
+async def test_a_held_go_is_void_after_cancel(bite_mode: tuple[MealController, EventBus]) -> None:
+    controller, _bus = bite_mode
+    assert (await controller.submit(Command(CommandKind.START_MEAL, CommandSource.HTTP))).accepted
+    assert (await controller.submit(Command(CommandKind.GO, CommandSource.HTTP))).accepted
+    assert (await controller.submit(Command(CommandKind.CANCEL, CommandSource.HTTP))).accepted
+    assert controller.status()["pending_go"] is False
+    await _wait_state(controller, State.IDLE)
+    for _ in range(50):
+        await controller.timers.next_tick()
+    assert controller.state is State.IDLE and controller.meal is None, "a voided go started a bite"

@@ -25,8 +25,7 @@ from feedd.cli import run_demo
 from feedd.commands import Command, CommandKind, CommandResult, CommandSource
 from feedd.config import Config, load_config, parse_config
 from feedd.daemon import Daemon
-from feedd.meal.controller import MealController
-from feedd.meal.machine import State
+from feedd.flows import MealController, State
 from feedd.store import MealLog
 
 pytestmark = pytest.mark.sim

@@ -13,8 +13,7 @@ import pytest
 
 from feedd.commands import Command, CommandKind, CommandResult, CommandSource
 from feedd.events import EventBus
-from feedd.meal.controller import MealController
-from feedd.meal.machine import State
+from feedd.flows import MealController, State
 from tests.fakes import dip_demo, fake_driver, make_config
 
 INTERLEAVINGS = 84
@@ -83,7 +82,7 @@ async def test_go_racing_the_estop_never_leaves_a_step_alive(autonomy: str) -> N
                 assert controller.state is State.ESTOPPED, f"interleaving {i}: {controller.state}"
                 assert arm.halted
                 assert _live_flow_tasks() == [], f"interleaving {i}: {_live_flow_tasks()}"
-                assert controller._motion is None
+                assert controller.motion is None
                 await controller.timers.next_tick()
             commands = getattr(arm, "commands", 0)
             for _ in range(3):

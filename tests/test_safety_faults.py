@@ -31,8 +31,7 @@ from feedd.config import load_config, parse_config
 from feedd.daemon import Daemon
 from feedd.drivers.protocol import DriverError, Health
 from feedd.events import Event, EventKind
-from feedd.meal.controller import MealController, MealRun
-from feedd.meal.machine import State
+from feedd.flows import MealController, MealRun, State
 from sim.faults import SimFaults
 
 pytestmark = pytest.mark.sim
@@ -92,7 +91,7 @@ async def _ready_to_deliver(d: Daemon) -> None:
             meal_id="meal-faults", food="peanuts", started=c.clock.now(), bite_index=1, attempt=1
         )
     c.pending = State.TO_STANDOFF
-    c._machine.set_state(State.AWAITING_GO.value, model=c._fsm)
+    c.force_state(State.AWAITING_GO)
 
 
 async def _deliver_until_face_lost(d: Daemon, events: list[Event]) -> list[dict[str, Any]]:

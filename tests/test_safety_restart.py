@@ -18,10 +18,11 @@ from feedd.commands import Command, CommandKind, CommandSource
 from feedd.config import load_config, parse_config
 from feedd.daemon import Daemon
 from feedd.events import Event, EventBus, EventKind
-from feedd.meal.controller import DISPLACED_NOTICE, RECOVERY_NEAR_MPS, MealController
-from feedd.meal.machine import State
+from feedd.flows import MealController, State
+from feedd.flows.feed import RECOVERY_NEAR_MPS
 from feedd.motion.delivery import DeliveryGeometry, pose_in_front
 from feedd.motion.rotations import quat_to_matrix
+from feedd.runtime.runtime import DISPLACED_NOTICE
 from feedd.store import MealLog
 from tests.fakes import dip_demo, fake_driver, make_config
 

@@ -21,8 +21,7 @@ from feedd.commands import Command, CommandKind, CommandSource
 from feedd.config import Config, load_config, parse_config
 from feedd.daemon import Daemon
 from feedd.events import EventBus
-from feedd.meal.controller import MealController
-from feedd.meal.machine import State
+from feedd.flows import MealController, State
 from tests.fakes import dip_demo, fake_driver, make_config
 
 FREEZE_S = 0.5

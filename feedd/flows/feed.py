@@ -1,0 +1,754 @@
+"""The feed flow (the feeding paper): calibrate the spoon camera, scoop, check the scoop (re-scoop when
+it is short), bring the spoon to the face and the mouth while tracking it, wait for the bite, retreat.
+
+It declares its states, commands and transitions for the runtime (feedd/runtime/) and runs one step
+per state through its ``FlowContext``. Its results are typed: a ``Scoop`` per spoon check, a ``Bite``
+per delivered (or abandoned) bite.
+"""
+
+from __future__ import annotations
+
+import uuid
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any, ClassVar
+
+import numpy as np
+
+from feedd.commands import Command, CommandKind
+from feedd.config import Autonomy
+from feedd.drivers.protocol import Arm, FloatArray, GroundTruth
+from feedd.errors import SafetyFault
+from feedd.events import EventKind
+from feedd.motion.delivery import DeliveryGeometry, pose_in_front, tracking_goal
+from feedd.motion.limits import SpeedProfile
+from feedd.motion.motion import GoalProvider, MotionResult, MotionStep, fixed_goal
+from feedd.motion.scoop import ScoopDemo, ScoopPointPolicy, ScoopReplay, choose_scoop_point, load_scoop_demo
+from feedd.runtime.context import Flow, FlowContext, FlowResult, Outcome, Step
+from feedd.runtime.machine import Core, StateSpec, Transition, transition
+from feedd.store.records import ResumableMeal
+from feedd.vision.mouth import MouthEstimate
+from feedd.vision.spoon import (
+    SpoonCalibration,
+    SpoonCalibrationParams,
+    SpoonCheck,
+    SpoonCheckParams,
+    calibrate_spoon,
+    check_spoon,
+)
+
+# The first motion from an unknown pose: near the face it crawls (a person may be right there).
+RECOVERY_NEAR_MPS = 0.03
+
+
+class FeedState(StrEnum):
+    CALIBRATING = "calibrating"
+    ACQUIRING = "acquiring"
+    VERIFYING = "verifying"
+    TO_STANDOFF = "to_standoff"
+    APPROACHING = "approaching"
+    WAITING_BITE = "waiting_bite"
+    RETREATING = "retreating"
+
+
+S = FeedState
+_BACK = S.RETREATING  # cancel from any feed state: the spoon goes back first
+
+STATES: tuple[StateSpec, ...] = (
+    StateSpec(S.CALIBRATING, "checking the empty spoon", moving=True, cancel_to=_BACK),
+    StateSpec(S.ACQUIRING, "scooping food", moving=True, gated=True, cancel_to=_BACK),
+    StateSpec(S.VERIFYING, "looking at the spoon", busy=True, cancel_to=_BACK),
+    StateSpec(
+        S.TO_STANDOFF, "bringing the spoon in front of the face", moving=True, gated=True, cancel_to=_BACK
+    ),
+    StateSpec(S.APPROACHING, "bringing the spoon to the mouth", moving=True, gated=True, cancel_to=_BACK),
+    StateSpec(
+        S.WAITING_BITE,
+        "waiting for the bite",
+        cancel_to=_BACK,
+        waits_for="the bite (or go to take the spoon back)",
+    ),
+    # the retreat always finishes: cancel is refused there
+    StateSpec(S.RETREATING, "moving the spoon back", moving=True, gated=True),
+)
+
+REFUSALS: dict[tuple[CommandKind, str], str] = {
+    (CommandKind.START_MEAL, Core.IDLE): "a meal is already open: say go for the next bite, or end the meal",
+    (CommandKind.GO, Core.IDLE): "no meal is open: start a meal first",
+    (CommandKind.END_MEAL, Core.IDLE): "no meal is open",
+    (
+        CommandKind.RESUME_MEAL,
+        Core.IDLE,
+    ): "there is no interrupted meal to resume (or a meal is open already)",
+    (CommandKind.RESCOOP, Core.AWAITING_GO): "the spoon has not been checked yet; go scoops",
+    (CommandKind.CANCEL, S.RETREATING): "already moving back; the retreat always finishes",
+}
+
+
+# ---------------------------------------------------------------------- typed results
+
+
+@dataclass(frozen=True)
+class Scoop(FlowResult):
+    """One scoop and its spoon check."""
+
+    event_kind: ClassVar[EventKind] = EventKind.SCOOP
+    meal_id: str
+    bite_index: int
+    attempt: int
+    scoop_point: list[float]
+    correlation: float
+    estimated_grams: float
+    enough: bool
+    path_length_m: float
+    truth: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Bite(FlowResult):
+    """One bite: taken, timed out, skipped, cancelled, or no food scooped."""
+
+    event_kind: ClassVar[EventKind] = EventKind.BITE
+    meal_id: str
+    bite_index: int
+    result: str
+    estimated_grams: float | None
+    rescoops: int
+    mouth_estimate: list[float] | None
+    path_length_m: float
+    duration_s: float
+    truth: dict[str, Any] = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------- ground truth (evaluation)
+
+
+class TruthProbe:
+    """Ground truth for the meal log and the evaluation, from a simulator's GroundTruth.
+
+    The flow puts these fields on its results (true grams, the spoon's distance from the true mouth)
+    but never reads them to decide anything: a real robot has no such probe."""
+
+    def __init__(self, truth: GroundTruth, arm: Arm) -> None:
+        self.truth = truth
+        self.arm = arm
+        self._eaten_at_bite_start = truth.grams_eaten()
+
+    def _spoon_to_mouth(self) -> float:
+        tool = self.arm.kinematics.tool_pose(self.arm.joint_state().positions)[:3, 3]
+        return float(np.linalg.norm(tool - self.truth.mouth_position()))
+
+    def bite_started(self) -> None:
+        self._eaten_at_bite_start = self.truth.grams_eaten()
+
+    def scoop_fields(self) -> dict[str, Any]:
+        return {"true_grams": round(self.truth.grams_on_spoon(), 3)}
+
+    def at_mouth_fields(self, mouth_estimate: FloatArray | None) -> dict[str, Any]:
+        """At the spoon's arrival at the mouth, where the bite happens: its distance from the true mouth
+        (which includes the distance-to-mouth setting) and the mouth estimate's own error."""
+        fields: dict[str, Any] = {"mouth_error_m": round(self._spoon_to_mouth(), 4)}
+        if mouth_estimate is not None:
+            error = float(np.linalg.norm(np.asarray(mouth_estimate) - self.truth.mouth_position()))
+            fields["estimate_error_m"] = round(error, 4)
+        return fields
+
+    def bite_fields(self) -> dict[str, Any]:
+        """When the spoon check saw the bite: the true grams eaten, and how far the mouth then was (the
+        person may have moved away after biting)."""
+        eaten = self.truth.grams_eaten() - self._eaten_at_bite_start
+        return {"true_grams": round(eaten, 3), "spoon_to_mouth_after_m": round(self._spoon_to_mouth(), 4)}
+
+
+# ---------------------------------------------------------------------- the flow
+
+
+@dataclass
+class MealRun:
+    meal_id: str
+    food: str
+    started: float
+    bite_index: int = 0  # the bite in progress (1-based) or the last one
+    bites_taken: int = 0
+    attempt: int = 0  # scoops for the current bite
+    bite_started: float = 0.0
+    bite_path_m: float = 0.0
+    meal_path_m: float = 0.0
+    last_check: SpoonCheck | None = None
+    spoon_checked: bool = False
+    bite_result: str = ""
+    grams: list[float] = field(default_factory=list)
+
+
+def _rounded(v: FloatArray) -> list[float]:
+    return [round(float(x), 4) for x in v]
+
+
+class FeedFlow(Flow):
+    name = "feed"
+    states = STATES
+    commands = frozenset(
+        {
+            CommandKind.START_MEAL,
+            CommandKind.RESUME_MEAL,
+            CommandKind.SKIP,
+            CommandKind.RESCOOP,
+            CommandKind.END_MEAL,
+        }
+    )
+    hold_cancel_to = S.RETREATING
+    refusals = REFUSALS
+    options = frozenset({"probe", "scoop_demo", "resumable"})
+
+    def __init__(
+        self,
+        ctx: FlowContext,
+        *,
+        probe: TruthProbe | None = None,
+        scoop_demo: ScoopDemo | None = None,
+        resumable: ResumableMeal | None = None,
+    ) -> None:
+        super().__init__(ctx)
+        self.probe = probe
+        self.scoop_demo = scoop_demo or load_scoop_demo()
+        self.resumable = resumable  # the meal a crash interrupted, offered by resume_meal
+        self.rng = np.random.default_rng(ctx.config.driver.seed)
+        self.spoon_cal: SpoonCalibration | None = None
+        self.meal: MealRun | None = None
+        self.food_sunk_m = 0.0  # how far the food surface has sunk below the taught scoop centre
+        self._new_bite = True
+        self._bite_after_calibration = False
+        self._scoop_point: FloatArray = np.zeros(3)
+        self._ending_meal = False
+        self._meal_food: str | None = None
+        # A go that came while the spoon calibration after Start meal ran: taken when it ends.
+        self._calibrating_for_start = False
+        self.pending_go = False
+
+    # ------------------------------------------------------------------ declarations
+
+    def transitions(self) -> list[Transition]:
+        meal_open = lambda: self.meal is not None  # noqa: E731
+        return [
+            transition("start_meal", Core.IDLE, S.CALIBRATING, lambda: self.meal is None),
+            transition(
+                "resume_meal",
+                Core.IDLE,
+                S.CALIBRATING,
+                lambda: self.meal is None and self.resumable is not None,
+            ),
+            transition("go", Core.IDLE, S.RETREATING, lambda: self.meal is not None and self.ctx.displaced),
+            transition(
+                "go", Core.IDLE, S.CALIBRATING, lambda: self.meal is not None and self.spoon_cal is None
+            ),
+            transition("go", Core.IDLE, S.ACQUIRING, meal_open),
+            transition("go", S.WAITING_BITE, S.RETREATING),
+            transition("skip", [Core.AWAITING_GO, S.WAITING_BITE], S.RETREATING),
+            transition(
+                "rescoop",
+                Core.AWAITING_GO,
+                S.ACQUIRING,
+                lambda: self.meal is not None and self.meal.spoon_checked,
+            ),
+            transition("end_meal", Core.IDLE, None, meal_open),
+            transition("end_meal", [Core.AWAITING_GO, S.WAITING_BITE], S.RETREATING),
+            # the flow's own triggers, fired when a step finishes
+            transition("calibrated", S.CALIBRATING, Core.IDLE),
+            transition("calibrated_go", S.CALIBRATING, S.ACQUIRING),  # a go found the spoon uncalibrated
+            transition("scooped", S.ACQUIRING, S.VERIFYING),
+            transition("scoop_ok", S.VERIFYING, S.TO_STANDOFF),
+            transition("scoop_short", S.VERIFYING, S.ACQUIRING),
+            transition("no_food", S.VERIFYING, S.RETREATING),
+            transition("at_standoff", S.TO_STANDOFF, S.APPROACHING),
+            transition("at_mouth", S.APPROACHING, S.WAITING_BITE),
+            transition("bite_done", S.WAITING_BITE, S.RETREATING),
+            transition("face_lost", [S.TO_STANDOFF, S.APPROACHING], S.RETREATING),
+            transition("retreated", S.RETREATING, Core.IDLE),
+        ]
+
+    def step(self, state: StrEnum) -> Step | None:
+        steps: dict[StrEnum, Step] = {
+            S.CALIBRATING: self._calibrate,
+            S.ACQUIRING: self._acquire,
+            S.VERIFYING: self._verify,
+            S.TO_STANDOFF: self._to_standoff,
+            S.APPROACHING: self._approach,
+            S.WAITING_BITE: self._wait_bite,
+            S.RETREATING: self._retreat,
+        }
+        return steps.get(state)
+
+    @property
+    def config_food(self) -> str:
+        return str(self.ctx.driver_extras.get("food", "rice"))
+
+    def prepare(self, command: Command) -> CommandKind | Outcome | None:
+        kind = command.kind
+        if kind in (CommandKind.MORE, CommandKind.LESS):
+            return self._bite_size(kind)
+        if kind is CommandKind.FEED:
+            food = command.args.get("food")
+            if food is not None and food != self.config_food:
+                return (
+                    False,
+                    f"there is no {food} on this table (the bowl holds {self.config_food})",
+                    "not_available",
+                )
+            kind = CommandKind.START_MEAL if self.meal is None else CommandKind.GO
+        if kind is CommandKind.GO and self._calibrating_for_start and self.ctx.state is S.CALIBRATING:
+            self.pending_go = True
+            self.ctx.publish_state(S.CALIBRATING, "pending_go")
+            return True, "", "ok"
+        if kind is CommandKind.START_MEAL:
+            self._meal_food = str(command.args.get("food", self.config_food))
+        asked = command.args.get("meal_id")
+        if kind is CommandKind.RESUME_MEAL and asked not in (None, self._resumable_id()):
+            return False, f"meal {asked!r} is not the interrupted meal", "not_available"
+        return kind if kind is not command.kind else None
+
+    def _bite_size(self, kind: CommandKind) -> Outcome:
+        if self.ctx.busy:
+            return False, "the bite size changes between scoops, not during one", "robot_moving"
+        # Lower correlation = more food: 0.02 is about 1 g on the fitted regression.
+        delta = -0.02 if kind is CommandKind.MORE else 0.02
+        threshold = float(np.clip(self.ctx.settings.spoon_threshold + delta, 0.05, 0.95))
+        self.ctx.update_settings({"spoon_threshold": round(threshold, 3)})
+        return True, "", "ok"
+
+    def entered(self, before: StrEnum, after: StrEnum, trigger: str) -> None:
+        if trigger == "start_meal":
+            self._open_meal()
+        elif trigger == "resume_meal":
+            self._open_meal(resume=self.resumable)
+        self._bite_after_calibration = trigger == "go" and after is S.CALIBRATING
+        self._calibrating_for_start = trigger in ("start_meal", "resume_meal") and after is S.CALIBRATING
+        if after is not S.CALIBRATING:
+            self.pending_go = False  # cancel, pause, e-stop or the step's end: a held go is taken or void
+        if trigger == "end_meal" and after is Core.IDLE:
+            self._end_meal_record("ended")
+        if trigger in ("cancel", "skip", "end_meal") and self.meal is not None:
+            self.meal.bite_result = {"cancel": "cancelled", "skip": "skipped", "end_meal": "cancelled"}[
+                trigger
+            ]
+            # Cancelling the start (nothing served yet) cancels the meal, like ending it.
+            self._ending_meal = trigger == "end_meal" or (trigger == "cancel" and before is S.CALIBRATING)
+
+    def auto_continues(self, state: StrEnum, trigger: str) -> bool:
+        return (
+            state is Core.IDLE
+            and self.meal is not None
+            and trigger in ("calibrated", "retreated")
+            and self.meal.bite_result not in ("cancelled", "no_food")
+        )
+
+    def waiting_for(self, state: StrEnum) -> str | None:
+        if state is not Core.IDLE:
+            return None
+        if self.meal is None:
+            offer = "start a meal, or resume the interrupted one" if self.resumable else "start a meal"
+            notice = self.ctx.displaced_notice
+            return f"{offer} ({notice})" if notice else offer
+        if self.ctx.settings.autonomy is Autonomy.AUTO and self.ctx.auto_continue_pending:
+            return "nothing: the next bite starts by itself"
+        return "go for the next bite"
+
+    def run_id(self) -> str | None:
+        return self.meal.meal_id if self.meal else None
+
+    def status_fields(self) -> dict[str, Any]:
+        meal = self.meal
+        return {
+            "pending_go": self.pending_go,
+            "resumable_meal": None
+            if self.resumable is None or meal is not None
+            else {
+                "meal_id": self.resumable.meal_id,
+                "food": self.resumable.food,
+                "bites_taken": self.resumable.bites_taken,
+                "started": self.resumable.started,
+            },
+            "meal": None
+            if meal is None
+            else {
+                "meal_id": meal.meal_id,
+                "food": meal.food,
+                "bite_index": meal.bite_index,
+                "bites_taken": meal.bites_taken,
+                "attempt": meal.attempt,
+                "path_length_m": round(meal.meal_path_m, 3),
+            },
+        }
+
+    def shutdown(self) -> None:
+        if self.meal is not None:
+            self._end_meal_record("shutdown")
+
+    # ------------------------------------------------------------------ motions
+
+    async def _move(self, name: str, goal: GoalProvider, **kwargs: Any) -> MotionStep:
+        """One motion, its path counted on the bite and the meal; kwargs go to ``ctx.motion``."""
+        step = await self.ctx.move(self.ctx.motion(name, goal, **kwargs))
+        if self.meal is not None:
+            self.meal.bite_path_m += step.path_length
+            self.meal.meal_path_m += step.path_length
+        return step
+
+    async def _go_checked(self, name: str, goal: GoalProvider, **kwargs: Any) -> MotionStep:
+        """A motion that must reach its goal (else a SafetyFault)."""
+        step = await self._move(name, goal, **kwargs)
+        if step.result is not MotionResult.REACHED:
+            result = step.result.value if step.result else "no result"
+            raise SafetyFault(f"{name}: {result} {step.detail}".strip())
+        return step
+
+    def _recovery_speed(self) -> SpeedProfile:
+        s = self.ctx.settings
+        near = min(s.speed_near_mps, RECOVERY_NEAR_MPS)
+        return SpeedProfile(far_speed=near, near_speed=near, far_distance=s.near_face_m)
+
+    def _geometry(self) -> DeliveryGeometry:
+        s = self.ctx.settings
+        return DeliveryGeometry(stand_off=s.stand_off_m, distance_to_mouth=s.distance_to_mouth_m)
+
+    # ------------------------------------------------------------------ perception
+
+    def _spoon_params(self) -> SpoonCheckParams:
+        s = self.ctx.config.vision.spoon
+        return SpoonCheckParams(
+            threshold=self.ctx.settings.spoon_threshold,
+            grams_intercept=s.grams_intercept,
+            grams_slope=s.grams_slope,
+            empty_logit_intercept=s.empty_logit_intercept,
+            empty_logit_slope=s.empty_logit_slope,
+        )
+
+    async def _spoon_check(self) -> SpoonCheck:
+        if self.spoon_cal is None:
+            raise SafetyFault("the spoon camera is not calibrated")
+        start = self.ctx.now()
+        checks = []
+        for _ in range(self.ctx.config.vision.spoon.check_frames):
+            frame = await self.ctx.fresh_frame("spoon", start)
+            start = frame.stamp
+            checks.append(
+                await self.ctx.off_loop(check_spoon, self.spoon_cal, frame.rgb, self._spoon_params())
+            )
+        # the median frame by correlation: one noisy frame does not decide a re-scoop
+        checks.sort(key=lambda c: c.correlation)
+        check = checks[len(checks) // 2]
+        self.ctx.publish(
+            EventKind.PERCEPTION,
+            sensor="spoon",
+            correlation=round(check.correlation, 4),
+            enough=check.enough_food,
+            empty=check.empty,
+            estimated_grams=round(check.estimated_grams, 2),
+            fill_ratio=round(check.fill_ratio, 3),
+        )
+        return check
+
+    # ------------------------------------------------------------------ the steps
+
+    async def _back_off_home(self) -> None:
+        """From wherever the arm is (a restart, a reset): slowly away from the face first, along the
+        approach line to the stand-off, then home; both on planner-checked paths."""
+        ctx = self.ctx
+        q = ctx.joint_positions()
+        tool = ctx.kin.tool_pose(q)[:3, 3]
+        face = ctx.face_point(ctx.now())
+        near_face = face is not None and float(np.linalg.norm(tool - face)) < ctx.settings.stand_off_m
+        if near_face and face is not None:
+            back = pose_in_front(face, ctx.settings.stand_off_m, self._geometry())
+            # Hold the posture while crawling out: the null-space pull toward home from a far-off
+            # posture made the spoon drift at twice its speed limit (measured in the sim).
+            speed = self._recovery_speed()
+            await self._go_checked("back_off", fixed_goal(*back), speed=speed, posture=q)
+            await self._go_checked("home", ctx.home_goal())
+        else:
+            await self._go_checked("home", ctx.home_goal(), speed=self._recovery_speed())
+        ctx.arm_home()
+
+    async def _calibrate(self) -> None:
+        ctx = self.ctx
+        if ctx.displaced:
+            await self._back_off_home()
+        poses = ctx.config.poses
+        calibration = fixed_goal(poses.spoon_calibration, poses.spoon_calibration_quaternion)
+        await self._go_checked("to_calibration", calibration)
+        ctx.set_camera("spoon", ctx.config.vision.spoon_rate_hz)
+        frame = await ctx.fresh_frame("spoon", ctx.now())
+        params = SpoonCalibrationParams(hist_bins=ctx.config.vision.spoon.hist_bins)
+        self.spoon_cal = await ctx.off_loop(calibrate_spoon, frame.rgb, params)
+        ctx.set_camera("spoon", 0.0)
+        if self._bite_after_calibration:
+            self._bite_after_calibration = False
+            await ctx.next("calibrated_go", S.ACQUIRING)  # the person asked for a bite
+            return
+        if self.pending_go:
+            # The go came during the check: it is the go an idle meal would wait for, so the bite
+            # starts from here as it would from idle (scoop next), and the go is not asked for again.
+            await ctx.fire("calibrated_go")
+            return
+        await self._go_checked("home", ctx.home_goal())
+        await ctx.fire("calibrated")
+
+    async def _acquire(self) -> None:
+        ctx = self.ctx
+        meal = self._require_meal()
+        if self._new_bite:
+            self._begin_bite(meal)
+        meal.attempt += 1
+        meal.spoon_checked = False
+        poses = ctx.config.poses
+        policy = ScoopPointPolicy(
+            mode=ctx.settings.scoop_policy.value,
+            size_x=poses.scoop_rectangle_m[0],
+            size_y=poses.scoop_rectangle_m[1],
+            yaw=poses.scoop_rectangle_yaw_rad,
+        )
+        # The food surface sinks as the meal goes on; follow it down (learnt from short scoops).
+        surface = np.asarray(poses.bowl_scoop_center) - np.array([0.0, 0.0, self.food_sunk_m])
+        point = choose_scoop_point(surface, policy, self.rng)
+        self._scoop_point = point
+        replay = ScoopReplay(self.scoop_demo, point, ctx.settings.scoop_speed_factor)
+        above = fixed_goal(poses.above_bowl, poses.above_bowl_quaternion)
+        await self._go_checked("above_bowl", above)
+        await self._go_checked("to_scoop", fixed_goal(*replay.start_pose()))
+        await self._go_checked("scoop", replay.goal(), speed=replay.tracking_speed(ctx.speed_profile()))
+        await self._go_checked("lift", above)
+        await ctx.fire("scooped")
+
+    def _begin_bite(self, meal: MealRun) -> None:
+        meal.bite_index += 1
+        meal.attempt = 0
+        meal.bite_started = self.ctx.now()
+        meal.bite_path_m = 0.0
+        meal.bite_result = ""
+        meal.last_check = None
+        self._new_bite = False
+        if self.probe is not None:
+            self.probe.bite_started()
+
+    async def _verify(self) -> None:
+        ctx = self.ctx
+        meal = self._require_meal()
+        ctx.set_camera("spoon", ctx.config.vision.spoon_rate_hz)
+        check = await self._spoon_check()
+        ctx.set_camera("spoon", 0.0)
+        meal.last_check = check
+        meal.spoon_checked = True
+        ctx.publish_result(
+            Scoop(
+                meal_id=meal.meal_id,
+                bite_index=meal.bite_index,
+                attempt=meal.attempt,
+                scoop_point=_rounded(self._scoop_point),
+                correlation=round(check.correlation, 4),
+                estimated_grams=round(check.estimated_grams, 2),
+                enough=check.enough_food,
+                path_length_m=round(meal.bite_path_m, 4),
+                truth=self.probe.scoop_fields() if self.probe else {},
+            )
+        )
+        if not check.enough_food:
+            poses = ctx.config.poses
+            self.food_sunk_m = min(self.food_sunk_m + poses.scoop_deeper_m, poses.food_depth_m)
+        if check.enough_food:
+            await ctx.next("scoop_ok", S.TO_STANDOFF)
+        elif meal.attempt <= ctx.settings.max_rescoops:
+            await ctx.next("scoop_short", S.ACQUIRING)
+        elif not check.empty:
+            await ctx.next("scoop_ok", S.TO_STANDOFF)  # out of re-scoops: a small bite beats none
+        else:
+            # Nothing on the spoon after every re-scoop: the bowl may be empty. Say so; do not deliver.
+            ctx.report_fault(
+                "no_food_scooped", f"no food on the spoon after {meal.attempt} scoops: is the bowl empty?"
+            )
+            meal.bite_result = "no_food"
+            self._publish_bite(meal, "no_food", 0.0, None, self.probe.scoop_fields() if self.probe else {})
+            self._new_bite = True
+            await ctx.fire("no_food")
+
+    def _mouth_goal(self, distance: float) -> GoalProvider:
+        """Track the latest mouth estimate; None (hold) when it is stale. Before any face has been seen in
+        this bite, the taught delivery point stands in for the mouth (Obi's taught pose)."""
+        ctx = self.ctx
+        geometry = self._geometry()
+        fallback = ctx.fallback_mouth()
+        never_seen = ctx.mouth_estimate()[0] is None
+        max_age = ctx.config.safety.mouth_max_age_s
+
+        def mouth(_now: float) -> FloatArray | None:
+            est, age = ctx.mouth_estimate()
+            if est is None:
+                return fallback if never_seen else None
+            return est.position if age <= max_age else None
+
+        return tracking_goal(mouth, distance, geometry)
+
+    async def _track(self, name: str, distance: float) -> MotionStep:
+        ctx = self.ctx
+        ctx.set_camera("scene", ctx.config.vision.scene_rate_hz)
+        goal = self._mouth_goal(distance)
+        step = await self._move(name, goal, lost_grace=ctx.config.safety.face_lost_retreat_s)
+        if step.result is MotionResult.GOAL_LOST:
+            ctx.report_fault("face_lost", "the face was not seen for too long")
+        return step
+
+    async def _to_standoff(self) -> None:
+        step = await self._track("to_standoff", self.ctx.settings.stand_off_m)
+        if step.result is MotionResult.REACHED:
+            await self.ctx.next("at_standoff", S.APPROACHING)
+        elif step.result is MotionResult.GOAL_LOST:
+            await self.ctx.fire("face_lost")
+        else:
+            raise SafetyFault(f"to_standoff: {step.result}")
+
+    async def _approach(self) -> None:
+        step = await self._track("approach", self.ctx.settings.distance_to_mouth_m)
+        if step.result is MotionResult.REACHED:
+            await self.ctx.fire("at_mouth")
+        elif step.result is MotionResult.GOAL_LOST:
+            await self.ctx.fire("face_lost")
+        else:
+            raise SafetyFault(f"approach: {step.result}")
+
+    async def _wait_bite(self) -> None:
+        ctx = self.ctx
+        meal = self._require_meal()
+        ctx.set_camera("spoon", ctx.config.vision.spoon_rate_hz)
+        deadline = ctx.now() + ctx.settings.bite_timeout_s
+        result = "timeout"
+        arrived_with, _ = ctx.mouth_estimate()
+        arrival = None if arrived_with is None else arrived_with.position
+        fields = self.probe.at_mouth_fields(arrival) if self.probe else {}
+        empty_in_a_row = 0
+        while ctx.now() < deadline:
+            check = await self._spoon_check()
+            # Two empty checks in a row: one frame with the spoon half out of view is not a bite.
+            empty_in_a_row = empty_in_a_row + 1 if check.empty else 0
+            if empty_in_a_row >= 2:
+                result = "taken"
+                break
+        ctx.set_camera("spoon", 0.0)
+        est, _ = ctx.mouth_estimate()
+        if self.probe is not None:
+            fields = {**fields, **self.probe.bite_fields()}
+        grams = meal.last_check.estimated_grams if meal.last_check else None
+        meal.bite_result = result
+        if result == "taken":
+            meal.bites_taken += 1
+            meal.grams.append(grams or 0.0)
+        self._publish_bite(meal, result, grams, est, fields)
+        self._new_bite = True
+        await ctx.next("bite_done", S.RETREATING)
+
+    def _publish_bite(
+        self,
+        meal: MealRun,
+        result: str,
+        grams: float | None,
+        est: MouthEstimate | None,
+        truth: dict[str, Any],
+    ) -> None:
+        self.ctx.publish_result(
+            Bite(
+                meal_id=meal.meal_id,
+                bite_index=meal.bite_index,
+                result=result,
+                estimated_grams=None if grams is None else round(grams, 2),
+                rescoops=max(0, meal.attempt - 1),
+                mouth_estimate=None if est is None else _rounded(est.position),
+                path_length_m=round(meal.bite_path_m, 4),
+                duration_s=round(self.ctx.now() - meal.bite_started, 3),
+                truth=truth,
+            )
+        )
+
+    async def _retreat(self) -> None:
+        """Back away from the face first, then home. Cancel always finishes this."""
+        ctx = self.ctx
+        meal = self.meal
+        interrupted = meal is not None and meal.bite_result in ("cancelled", "skipped") and not self._new_bite
+        if interrupted and meal is not None:
+            self._publish_bite(meal, meal.bite_result, None, ctx.mouth_estimate()[0], {})
+            self._new_bite = True
+        tool = ctx.tool_position()
+        est, _ = ctx.mouth_estimate()
+        mouth = est.position if est is not None else ctx.fallback_mouth()
+        if np.linalg.norm(tool - mouth) < ctx.settings.stand_off_m:
+            back = pose_in_front(mouth, ctx.settings.stand_off_m, self._geometry())
+            speed = self._recovery_speed() if ctx.displaced else None  # after a reset: crawl out
+            await self._move("back_off", fixed_goal(*back), speed=speed)
+        step = await self._move("home", ctx.home_goal())
+        if step.result is not MotionResult.REACHED:
+            raise SafetyFault(f"could not get back home: {step.result}")
+        ctx.arm_home()
+        if self._ending_meal:
+            await ctx.fire("retreated")
+            self._end_meal_record("ended")
+            ctx.publish_state(Core.IDLE, "end_meal")
+            return
+        await ctx.fire("retreated")
+
+    # ------------------------------------------------------------------ the meal record
+
+    def _resumable_id(self) -> str | None:
+        return None if self.resumable is None else self.resumable.meal_id
+
+    def _open_meal(self, resume: ResumableMeal | None = None) -> None:
+        """A new meal, or (``resume``) the one a crash interrupted: same id, bites counted on."""
+        now = self.ctx.now()
+        if resume is not None:
+            self.meal = MealRun(
+                meal_id=resume.meal_id,
+                food=resume.food or self.config_food,
+                started=now,
+                bite_index=resume.last_bite_index,
+                bites_taken=resume.bites_taken,
+            )
+        else:
+            self.meal = MealRun(
+                meal_id=f"meal-{uuid.uuid4().hex[:12]}",
+                food=self._meal_food or self.config_food,
+                started=now,
+            )
+        self.resumable = None  # a new meal leaves the interrupted one as it is, in the log
+        self._ending_meal = False
+        self._new_bite = True
+        self.spoon_cal = None  # each meal checks the empty spoon again (a new spoon, new light)
+        self.ctx.publish(
+            EventKind.MEAL,
+            action="started" if resume is None else "resumed",
+            meal_id=self.meal.meal_id,
+            food=self.meal.food,
+            autonomy=self.ctx.settings.autonomy.value,
+            reason="" if resume is None else "resumed after the daemon restarted",
+        )
+
+    def _require_meal(self) -> MealRun:
+        if self.meal is None:
+            raise SafetyFault("no meal is open")
+        return self.meal
+
+    def _end_meal_record(self, reason: str) -> None:
+        meal = self.meal
+        if meal is None:
+            return
+        self.ctx.publish(
+            EventKind.MEAL,
+            action="ended",
+            meal_id=meal.meal_id,
+            food=meal.food,
+            autonomy=self.ctx.settings.autonomy.value,
+            reason=reason,
+            bites=meal.bites_taken,
+            path_length_m=round(meal.meal_path_m, 3),
+        )
+        self.meal = None
+        self._ending_meal = False
+        self._new_bite = True
+        self.ctx.clear_pending()
+
+
+FLOW = FeedFlow

@@ -1,0 +1,1 @@
+"""The flow-agnostic runtime: machine, router, supervisor, control loop, perception, status."""

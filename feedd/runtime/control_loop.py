@@ -1,0 +1,216 @@
+"""The ticker that owns time, and the motion runner (one motion at a time).
+
+Each tick steps the active motion (planner + one joint command, or a heartbeat when nothing moves:
+the driver's watchdog hears from the loop every tick), runs the runtime's after-tick checks (a halt it
+did not ask for, a new scene frame), lets vision that holds the clock finish (lockstep only), then
+advances the clock by one tick and wakes whatever waits on it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import logging
+import time
+from collections.abc import Awaitable, Callable
+from typing import Any, TypeVar
+
+import numpy as np
+
+from feedd.config import Config
+from feedd.drivers.protocol import Driver, DriverError, DriverHalted
+from feedd.errors import SafetyFault
+from feedd.events import EventBus, EventKind
+from feedd.motion.motion import Motion, MotionStep
+from feedd.runtime.timers import ClockTimers
+
+log = logging.getLogger(__name__)
+T = TypeVar("T")
+
+# Real-time ticks later than this re-anchor their schedule (as the sim's pacer does): a stall is
+# counted once at its size, not again as lag on every tick after it.
+LAG_REANCHOR_S = 0.1
+
+
+def _percentile(values: collections.deque[float], q: float) -> float:
+    return float(np.percentile(np.fromiter(values, dtype=float), q)) if values else 0.0
+
+
+class ControlLoop:
+    def __init__(
+        self,
+        driver: Driver,
+        config: Config,
+        bus: EventBus,
+        timers: ClockTimers,
+        *,
+        lockstep: bool,
+        after_tick: Callable[[DriverError | None], Awaitable[None]],
+    ) -> None:
+        self.driver = driver
+        self.config = config
+        self.bus = bus
+        self.clock = driver.clock
+        self.timers = timers
+        self.lockstep = lockstep
+        self._after_tick = after_tick
+        self.tick_count = 0
+        self.tick_overruns = 0
+        self.tick_seconds: collections.deque[float] = collections.deque(maxlen=3600)  # wall s per tick
+        # How late each tick woke against its wall-time schedule (real time only: lockstep has none).
+        self.tick_lag: collections.deque[float] = collections.deque(maxlen=3600)
+        self.tick_lag_max = 0.0
+        self.tick_late = 0  # ticks that woke more than one period late
+        self._motion: Motion | None = None
+        self._motion_done: asyncio.Future[MotionStep] | None = None
+        self._holds: set[asyncio.Task[Any]] = set()
+        self._ticker: asyncio.Task[None] | None = None
+        self._running = False
+
+    # ------------------------------------------------------------------ the ticker
+
+    def start(self) -> None:
+        self._running = True
+        self._ticker = asyncio.create_task(self._tick_loop(), name="feedd-ticker")
+
+    def stop_ticking(self) -> None:
+        """The ticker ends at its next turn (shutdown: before the step tasks are cancelled)."""
+        self._running = False
+
+    async def stop(self) -> None:
+        self._running = False
+        if self._ticker is not None:
+            self._ticker.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await self._ticker
+
+    async def _tick_loop(self) -> None:
+        dt = 1.0 / self.config.control.tick_hz
+        due: float | None = None  # wall time this tick should wake (real time only)
+        while self._running:
+            started = time.perf_counter()  # measures lateness and the tick's cost, never drives timing
+            if not self.lockstep:
+                due = started if due is None else due
+                self._count_lag(started - due, dt)
+                due = started + dt if started - due > LAG_REANCHOR_S else due + dt
+            driver_error: DriverError | None = None
+            try:
+                self._control_tick()
+            except DriverError as err:  # the link to the arm: fault with the driver's reason
+                driver_error = err
+                self._motion_finished(None, error=err)
+            except Exception as err:  # a bug in a motion must stop the arm, not the daemon
+                log.exception("control tick failed")
+                self._motion_finished(None, error=err)
+            spent = time.perf_counter() - started
+            self.tick_seconds.append(spent)
+            if spent > dt:
+                self.tick_overruns += 1
+            await self._after_tick(driver_error)
+            if self.lockstep and self._holds:
+                await self._wait_for_holds()
+            await self.clock.advance(dt)
+            self.tick_count += 1
+            self.timers.fire()
+            await asyncio.sleep(0)
+
+    def _count_lag(self, lag: float, dt: float) -> None:
+        lag = max(0.0, lag)
+        self.tick_lag.append(lag)
+        self.tick_lag_max = max(self.tick_lag_max, lag)
+        if lag > dt:
+            self.tick_late += 1
+
+    async def _wait_for_holds(self) -> None:
+        """Lockstep: the clock waits for vision (repeatable runs), and the watchdog hears from us."""
+        beat = self.config.control.watchdog_s / 3
+        while pending := [task for task in self._holds if not task.done()]:
+            await asyncio.wait(pending, timeout=beat)
+            with contextlib.suppress(DriverError):  # the next tick reports a lost link
+                self.driver.arm.heartbeat()
+
+    async def off_loop(self, fn: Callable[..., T], *args: Any) -> T:
+        """Run blocking work in a thread; in lockstep the clock waits for it (repeatable runs)."""
+        task = asyncio.ensure_future(asyncio.to_thread(fn, *args))
+        self._holds.add(task)
+        try:
+            return await task
+        finally:
+            self._holds.discard(task)
+
+    def loop_health(self) -> dict[str, Any]:
+        """Tick metrics: compute time per tick, and how late ticks woke (real time; lockstep has no
+        schedule to be late against, so its lag is 0 and ``lag_basis`` says so)."""
+        return {
+            "tick_hz": self.config.control.tick_hz,
+            "ticks": self.tick_count,
+            "tick_overruns": self.tick_overruns,
+            "tick_late": self.tick_late,
+            "lag_basis": "none" if self.lockstep else "wall",
+            "lag_p50_s": round(_percentile(self.tick_lag, 50), 6),
+            "lag_p99_s": round(_percentile(self.tick_lag, 99), 6),
+            "lag_max_s": round(self.tick_lag_max, 6),
+            "tick_compute_p50_s": round(_percentile(self.tick_seconds, 50), 6),
+            "tick_compute_max_s": round(max(self.tick_seconds, default=0.0), 6),
+            "watchdog_s": self.config.control.watchdog_s,
+        }
+
+    # ------------------------------------------------------------------ the motion runner
+
+    @property
+    def motion(self) -> Motion | None:
+        """The motion being run, if any."""
+        return self._motion
+
+    def _control_tick(self) -> None:
+        motion = self._motion
+        if motion is None:
+            self.driver.arm.heartbeat()  # idle: the watchdog must still hear from the loop every tick
+            return
+        q = self.driver.arm.joint_state().positions
+        step = motion.step(q, self.clock.now())
+        if self.driver.arm.halted:
+            self._motion_finished(step, error=DriverHalted("the arm is halted"))
+            return
+        if step.done:
+            self.driver.arm.heartbeat()
+        else:
+            self.driver.arm.command_joints(step.q_command)
+        if self.tick_count % self.config.control.motion_event_every == 0 or step.done:
+            self.bus.publish(EventKind.MOTION, **step.as_event_data())
+        if step.done:
+            self._motion_finished(step)
+
+    def _motion_finished(self, step: MotionStep | None, error: BaseException | None = None) -> None:
+        fut = self._motion_done
+        self._motion = None
+        self._motion_done = None
+        if fut is None or fut.done():
+            return
+        if error is not None:
+            fut.set_exception(error)
+        elif step is not None:
+            fut.set_result(step)
+
+    async def move(self, motion: Motion) -> MotionStep:
+        """Run one motion to its end; one motion at a time."""
+        if self._motion is not None:
+            raise SafetyFault("a motion is already running")
+        fut: asyncio.Future[MotionStep] = asyncio.get_running_loop().create_future()
+        self._motion, self._motion_done = motion, fut
+        try:
+            return await fut
+        except asyncio.CancelledError:
+            if self._motion is motion:
+                self._motion, self._motion_done = None, None
+            raise
+
+    def stop_motion(self) -> None:
+        """Stop commanding: the arm holds at its measured position."""
+        if self._motion_done is not None and not self._motion_done.done():
+            self._motion_done.cancel()
+        self._motion, self._motion_done = None, None
+        if not self.driver.arm.halted:
+            with contextlib.suppress(DriverError):  # halted or link lost: nothing to hold with
+                self.driver.arm.command_joints(self.driver.arm.joint_state().positions)
