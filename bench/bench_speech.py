@@ -8,7 +8,8 @@ thresholds were not fitted on. --fit fits the thresholds on the fit set only and
 SpeechConfig / config/default.toml.
 
     .venv/bin/python bench/bench_speech.py [--quick] [--verbose]
-    .venv/bin/python bench/bench_speech.py --fit
+    .venv/bin/python bench/bench_speech.py --fit [--redecode]
+    .venv/bin/python bench/bench_speech.py --fit-set     # the same report on the fit set
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ import argparse
 import asyncio
 import hashlib
 import itertools
+import os
+import pickle
 import statistics
 import sys
 import tempfile
@@ -29,7 +32,7 @@ import numpy as np
 
 from feedd.commands import Command, CommandResult
 from feedd.events import EventBus
-from feedd.inputs.audio import RATE_HZ, Pcm16, frame_energy_db, resample, speech_mask
+from feedd.inputs.audio import RATE_HZ, Pcm16, resample
 from feedd.inputs.intents import MOTION_KINDS, STOP_KINDS
 from feedd.inputs.recognizer import Recognition, pocketsphinx_missing
 from feedd.inputs.settings import SpeechConfig
@@ -49,6 +52,8 @@ from feedd.inputs.speech_samples import (
     Voice,
     espeak_missing,
     synthesize,
+    to_pcm,
+    with_noise,
 )
 
 CACHE = Path(tempfile.gettempdir()) / "feedd-speech-cache"
@@ -75,37 +80,13 @@ def spoken(text: str, voice: Voice) -> Pcm16:
 # -- conditions -----------------------------------------------------------------------------------
 
 
-def _speech_power(pcm: Pcm16) -> float:
-    x = pcm.astype(np.float64)
-    mask = np.repeat(speech_mask(frame_energy_db(pcm)), RATE_HZ // 100)
-    loud = x[: mask.size][mask] if mask.any() else x
-    return float(np.mean(loud**2)) + 1e-9
-
-
-def _pad(x: np.ndarray, seconds: float = 0.3) -> np.ndarray:
-    pad = np.zeros(int(RATE_HZ * seconds))
-    return np.concatenate([pad, x, pad])
-
-
-def _to_pcm(x: np.ndarray) -> Pcm16:
-    return np.clip(np.round(x), -32768, 32767).astype(np.int16)
-
-
-def with_noise(pcm: Pcm16, snr_db: float, noise: np.ndarray) -> Pcm16:
-    x = _pad(pcm.astype(np.float64))
-    reps = int(np.ceil(x.size / noise.size))
-    n = np.tile(noise, reps)[: x.size]
-    n = n * np.sqrt(_speech_power(pcm) / (np.mean(n**2) + 1e-9) / 10 ** (snr_db / 10))
-    return _to_pcm(x + n)
-
-
 def phone_band(pcm: Pcm16) -> Pcm16:
     """8 kHz, 300-3400 Hz, back to 16 kHz: a telephone line."""
     narrow = resample(pcm.astype(np.float64), RATE_HZ, 8000)
     spectrum = np.fft.rfft(narrow)
     freqs = np.fft.rfftfreq(narrow.size, 1 / 8000)
     spectrum[(freqs < 300) | (freqs > 3400)] = 0
-    return _to_pcm(resample(np.fft.irfft(spectrum, narrow.size), 8000, RATE_HZ))
+    return to_pcm(resample(np.fft.irfft(spectrum, narrow.size), 8000, RATE_HZ))
 
 
 def babble(voices: Sequence[Voice]) -> np.ndarray:
@@ -269,9 +250,11 @@ def report(heard: list[Heard], verbose: bool) -> None:
 # -- fit ------------------------------------------------------------------------------------------
 
 
-async def fit(quick: bool) -> int:
-    """Grid-search the gates on the fit voices and phrasings: the fewest unsafe results first, then the
-    most right. Decodes once with open gates, then replays the gates on the recognitions."""
+async def fit(quick: bool, redecode: bool) -> int:
+    """Fit the gates on the fit voices and phrasings: the fewest unsafe results first, then the most
+    right. Decodes once with open gates (cached on disk; --redecode after changing the recogniser),
+    then replays the gates on the recognitions, one gate (or the noisy block) at a time over FIT_GRID
+    until none improves."""
     loose = SpeechConfig(
         max_wake_cost=1e9,
         max_word_cost=1e9,
@@ -281,61 +264,92 @@ async def fit(quick: bool) -> int:
         stop_margin=0.0,
         motion_margin=0.0,
         no_margin=0.0,
+        # never noisy, but the largest margin: a "no" reading of a motion always gets its stop reading
+        # decoded too, so that replaying any motion_margin decides as the real run would
+        noisy_below_db=0.0,
+        noisy_motion_margin=1e9,
         confirm_motion=False,
     )
-    speech = new_speech(loose)
-    conds = conditions(quick=True)
+    conds = conditions(quick=False)
     items = utterances(COMMAND_SAMPLES, FIT_TALK, everyday=False)
     voices = FIT_VOICES[:2] if quick else FIT_VOICES
-    heard = await hear_all(speech, voices, items, conds)
+    cache = CACHE / f"fit-{'quick' if quick else 'all'}.pickle"
+    if cache.exists() and not redecode:
+        heard: list[Heard] = pickle.loads(cache.read_bytes())
+    else:
+        heard = await hear_all(new_speech(loose), voices, items, conds)
+        cache.write_bytes(pickle.dumps(heard))
     gated = new_speech(loose)
-    best: dict[str, float] = {}
-    best_score, best_right = -1e9, 0
-    for values in itertools.product(*FIT_GRID.values()):
-        chosen = dict(zip(FIT_GRID, values, strict=True))
-        if chosen["motion_margin"] < chosen["stop_margin"]:
-            continue
-        gated.set_config(SpeechConfig(**chosen, confirm_motion=False))
-        right, unsafe = 0, 0.0
-        for h in heard:
-            if h.recognition is None:
-                continue
-            command = await replay(gated, h.recognition)
-            role = h.utterance.role
-            if role in ("command", "stop"):
-                v = verdict(h.utterance.sample, command)
-                right += v == "right"
-                # a wrong motion is unsafe; a stop taken for a motion is safe but still wrong; a stop
-                # heard as a motion doubly unsafe
-                stop_taken = command is not None and command.kind in STOP_KINDS
-                unsafe += 0.4 if (v == "wrong" and stop_taken) else v == "wrong"
-                unsafe += (
-                    v == "wrong" and role == "stop" and command is not None and command.kind in MOTION_KINDS
-                )
-            elif command is not None:
-                unsafe += 2 if role == "talk" else 1
-        score = right - 10 * unsafe
-        if score > best_score:
-            best_score, best, best_right = score, chosen, right
+    current = {key: getattr(SpeechConfig(), key) for key in FIT_GRID}
+    best_score, best_right = await score(gated, heard, current)
+    improved = True
+    while improved:
+        improved = False
+        for keys in FIT_GROUPS:
+            for values in itertools.product(*(FIT_GRID[k] for k in keys)):
+                chosen = current | dict(zip(keys, values, strict=True))
+                if chosen["motion_margin"] < max(chosen["stop_margin"], chosen["no_margin"]):
+                    continue  # the rivals' single decode needs motion_margin >= no_margin
+                got, right = await score(gated, heard, chosen)
+                if got > best_score:
+                    best_score, best_right, current, improved = got, right, chosen, True
     n_cmd = sum(h.utterance.role in ("command", "stop") for h in heard)
     print(f"fit on {len(heard)} utterances ({len(voices)} voices, {len(conds)} conditions)")
-    for key, value in best.items():
+    for key, value in current.items():
         print(f"{key} = {value}")
     print(f"fit set: {best_right}/{n_cmd} commands right, score {best_score:.0f}")
+    gated.set_config(SpeechConfig(**current, confirm_motion=False))
+    replayed = [
+        Heard(h.utterance, h.voice, h.condition, h.recognition, await replay(gated, h.recognition), "")
+        for h in heard
+        if h.recognition is not None
+    ]
+    print("fit set replayed under these gates (latency: every decode, with open gates):")
+    report(replayed, verbose=False)
     return 0
 
 
-# The gates the fit searches (SpeechConfig fields); the defaults come from its answer.
+async def score(gated: SpeechInput, heard: list[Heard], chosen: dict[str, float]) -> tuple[float, int]:
+    """right - 10 x unsafe on the fit set under the gates ``chosen``."""
+    gated.set_config(SpeechConfig(**chosen, confirm_motion=False))
+    right, unsafe = 0, 0.0
+    for h in heard:
+        if h.recognition is None:
+            continue
+        command = await replay(gated, h.recognition)
+        role = h.utterance.role
+        if role in ("command", "stop"):
+            v = verdict(h.utterance.sample, command)
+            right += v == "right"
+            # a wrong motion is unsafe; a stop taken for a motion is safe but still wrong; a stop
+            # heard as a motion doubly unsafe
+            stop_taken = command is not None and command.kind in STOP_KINDS
+            unsafe += 0.4 if (v == "wrong" and stop_taken) else v == "wrong"
+            unsafe += v == "wrong" and role == "stop" and command is not None and command.kind in MOTION_KINDS
+        elif command is not None:
+            unsafe += 2 if role == "talk" else 1
+    return right - 10 * unsafe, right
+
+
+# The gates the fit searches (SpeechConfig fields), starting from SpeechConfig's defaults.
 FIT_GRID: dict[str, tuple[float, ...]] = {
-    "max_wake_cost": (2.0, 2.5, 3.0),
-    "max_word_cost": (4.0, 5.0),
-    "max_mean_cost": (2.0, 2.5, 3.0),
-    "max_unexplained_speech": (0.2, 1.0),
-    "max_unexplained_phones": (0.2, 0.3),
+    "max_wake_cost": (2.0, 2.5, 3.0, 3.5),
+    "max_word_cost": (3.5, 4.0, 5.0),
+    "max_mean_cost": (1.5, 2.0, 2.5, 3.0),
+    "max_unexplained_speech": (0.2, 0.3, 1.0),
+    "max_unexplained_phones": (0.15, 0.2, 0.3),
     "stop_margin": (0.0, 0.1),
-    "motion_margin": (0.4, 0.6, 0.8),
+    "motion_margin": (0.4, 0.6, 0.8, 1.0, 1.2, 1.5),
     "no_margin": (0.1, 0.2, 0.3),
+    "noisy_below_db": (0.0, 20.0, 25.0, 30.0, 35.0),
+    "noisy_max_mean_cost": (1.0, 1.5, 2.0, 2.5),
+    "noisy_max_word_cost": (2.5, 3.0, 3.5, 4.0),
+    "noisy_motion_margin": (0.6, 1.0, 1.5, 2.0),
 }
+# Searched together: the noisy gates do nothing one at a time (each needs noisy_below_db and a stricter
+# value at once).
+_NOISY = ("noisy_below_db", "noisy_max_mean_cost", "noisy_max_word_cost", "noisy_motion_margin")
+FIT_GROUPS: tuple[tuple[str, ...], ...] = (*((k,) for k in FIT_GRID if k not in _NOISY), _NOISY)
 
 
 _parsed: dict[str, Command | None] = {}
@@ -352,21 +366,28 @@ async def replay(speech: SpeechInput, recognition: Recognition) -> Command | Non
     return _parsed[gate]
 
 
-async def run(quick: bool, verbose: bool) -> int:
+async def run(quick: bool, verbose: bool, fit_set: bool = False) -> int:
     speech = new_speech(SpeechConfig(confirm_motion=False))
     speech.grammar()  # load the decoder before timing
-    voices = HELD_OUT_VOICES[::2] if quick else HELD_OUT_VOICES
-    conds = conditions(quick)
+    if fit_set:  # the set the thresholds were fitted on, through the real gates (and their latency)
+        voices, conds = FIT_VOICES, conditions(False)
+        items = utterances(COMMAND_SAMPLES, FIT_TALK, everyday=False)
+    else:
+        voices = HELD_OUT_VOICES[::2] if quick else HELD_OUT_VOICES
+        conds = conditions(quick)
+        items = utterances(HELD_OUT_COMMANDS, HELD_OUT_TALK, everyday=True)
     if quick:
         conds = {k: conds[k] for k in ("clean", "babble 10 dB", "phone")}
-    items = utterances(HELD_OUT_COMMANDS, HELD_OUT_TALK, everyday=True)
     started = time.perf_counter()
     heard = await hear_all(speech, voices, items, conds)
     cfg = SpeechConfig()
     print(
-        f"held-out set: {len(voices)} voices ({', '.join(v.label for v in voices)}), {len(items)} utterances "
-        f"each, {len(conds)} conditions = {len(heard)}; thresholds wake {cfg.max_wake_cost}, word "
-        f"{cfg.max_word_cost}, stop margin {cfg.stop_margin}; {time.perf_counter() - started:.0f} s"
+        f"{'fit' if fit_set else 'held-out'} set: {len(voices)} voices "
+        f"({', '.join(v.label for v in voices)}), "
+        f"{len(items)} utterances each, {len(conds)} conditions = {len(heard)}; thresholds wake "
+        f"{cfg.max_wake_cost}, word {cfg.max_word_cost}, mean {cfg.max_mean_cost}, motion margin "
+        f"{cfg.motion_margin}, noisy below {cfg.noisy_below_db} dB; {time.perf_counter() - started:.0f} s, "
+        f"load average {os.getloadavg()[0]:.1f}"
     )
     report(heard, verbose)
     return 0
@@ -376,6 +397,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer voices and conditions")
     parser.add_argument("--fit", action="store_true", help="fit the thresholds on the fit set")
+    parser.add_argument("--fit-set", action="store_true", help="report on the fit set, not the held-out")
+    parser.add_argument("--redecode", action="store_true", help="with --fit: decode again, not the cache")
     parser.add_argument("--verbose", action="store_true")
     options = parser.parse_args()
     for missing in (espeak_missing(), pocketsphinx_missing()):
@@ -383,8 +406,8 @@ def main() -> int:
             print(f"cannot run: {missing}", file=sys.stderr)
             return 2
     if options.fit:
-        return asyncio.run(fit(options.quick))
-    return asyncio.run(run(options.quick, options.verbose))
+        return asyncio.run(fit(options.quick, options.redecode))
+    return asyncio.run(run(options.quick, options.verbose, options.fit_set))
 
 
 if __name__ == "__main__":

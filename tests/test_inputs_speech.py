@@ -17,7 +17,8 @@ import pytest
 from feedd.commands import Command, CommandKind, CommandResult, CommandSource
 from feedd.events import EventBus
 from feedd.inputs.audio import RATE_HZ, load_pcm16, read_wav, resample
-from feedd.inputs.grammar import build_grammar
+from feedd.inputs.grammar import CONFIRMATIONS, SPOKEN_LEFT_OUT, build_grammar, confusable_pairs
+from feedd.inputs.intents import MOTION_KINDS, PHRASES
 from feedd.inputs.recognizer import pocketsphinx_missing
 from feedd.inputs.scene import SceneObject, scene_from
 from feedd.inputs.settings import SpeechConfig
@@ -110,6 +111,30 @@ def test_the_grammar_follows_the_scene_and_leaves_out_words_the_dictionary_lacks
         build_grammar(scene, known, wake_word="zorbleflax")
 
 
+@needs_pocketsphinx
+def test_no_spoken_motion_or_yes_starts_like_a_stop_word() -> None:
+    from pocketsphinx import Decoder
+
+    decoder = Decoder(lm=None, loglevel="FATAL")
+
+    def pronounce(word: str) -> list[str] | None:
+        found = decoder.lookup_word(word)
+        return found.split() if found else None
+
+    motions = [p for e in PHRASES if e.kind in MOTION_KINDS for p in e.phrases]
+    offered = [p for p in motions if p not in SPOKEN_LEFT_OUT] + [c for c in CONFIRMATIONS if c != "no"]
+    assert confusable_pairs(offered, pronounce) == []
+    # The check finds what was left out: "robot cancel" was heard as "robot continue" (a resume) in noise.
+    found = {phrase for phrase, _stop in confusable_pairs([*motions, "confirm"], pronounce)}
+    assert found == set(SPOKEN_LEFT_OUT) - {"go"} | {"confirm"}
+    jsgf = build_grammar(
+        scene_from(SAMPLE_SCENE), lambda w: pronounce(w) is not None, wake_word="robot", confirmations=True
+    ).jsgf
+    words = set(jsgf.replace("|", " ").replace("(", " ").replace(")", " ").replace(";", " ").split())
+    assert {"continue", "carry", "confirm", "pass", "let"}.isdisjoint(words) and "hand me" not in jsgf
+    assert {"resume", "yes", "next"} <= words
+
+
 def verdict(
     expected_kind: CommandKind | None, target: tuple[str, str] | None, command: Command | None
 ) -> str:
@@ -152,9 +177,10 @@ async def test_spoken_commands_in_two_voices_become_the_right_commands() -> None
     print(tally, *mistakes, sep="\n")
     assert len(COMMAND_SAMPLES) >= 30
     for voice, counts in tally.items():
-        # Measured 27 and 24 of 33 right, none wrong (the gates refuse rather than guess); the bar leaves
-        # room for another espeak-ng build. Nothing may become a wrong command.
-        assert counts["right"] >= 0.6 * len(COMMAND_SAMPLES), (voice, counts)
+        # Measured 22 and 19 of 31 right, none wrong (the gates refuse rather than guess: a motion must
+        # beat every stop reading by motion_margin); the bar leaves room for another espeak-ng build.
+        # Nothing may become a wrong command.
+        assert counts["right"] >= 0.5 * len(COMMAND_SAMPLES), (voice, counts)
         assert counts["unrelated_refused"] >= len(REFUSED_SAMPLES) - 1, (voice, counts)
     assert sum(c["wrong"] for c in tally.values()) <= 1
     assert all(c.source is CommandSource.SPEECH for c in router.commands)

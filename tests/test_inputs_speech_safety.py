@@ -6,18 +6,21 @@ then the confirmation flow against the real daemon. Audio tests skip without esp
 from __future__ import annotations
 
 import asyncio
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from feedd.commands import Command, CommandKind, CommandResult
 from feedd.events import Event, EventBus, EventKind
+from feedd.inputs.audio import RATE_HZ
 from feedd.inputs.intents import MOTION_KINDS
 from feedd.inputs.recognizer import Recognition, pocketsphinx_missing
 from feedd.inputs.settings import SpeechConfig
 from feedd.inputs.speech import SpeechInput
-from feedd.inputs.speech_samples import FIT_VOICES, espeak_missing, synthesize
+from feedd.inputs.speech_samples import FIT_VOICES, espeak_missing, synthesize, with_noise
 
 needs_audio = pytest.mark.skipif(
     pocketsphinx_missing() is not None or espeak_missing() is not None,
@@ -131,7 +134,7 @@ def heard(text: str, costs: tuple[float, ...], **fields: Any) -> Recognition:
 @pytest.mark.parametrize(
     ("recognition", "expected"),
     [
-        (heard("robot go ahead", (0.5, 1.0, 1.0), stop_margin=1.0, no_margin=1.0), "go ahead"),
+        (heard("robot go ahead", (0.5, 1.0, 1.0), stop_margin=2.0, no_margin=2.0), "go ahead"),
         # the stop fits better: it wins; nearly as well: the motion is refused; so is a near "no"
         (heard("robot go ahead", (0.5, 1.0, 1.0), stop_text="robot stop", stop_margin=-0.1), "stop"),
         (heard("robot go ahead", (0.5, 1.0, 1.0), stop_text="robot stop", stop_margin=0.3), "unsure"),
@@ -139,7 +142,7 @@ def heard(text: str, costs: tuple[float, ...], **fields: Any) -> Recognition:
         # talk forced into words: poor words on average, or speech the words leave unexplained
         (heard("robot feed me the bread", (0.5, 3.0, 3.0, 1.0, 3.5)), "unsure"),
         (heard("robot more", (0.5, 1.0), unexplained_phones=0.5), "unexplained_speech"),
-        (heard("robot more", (3.0, 1.0)), "no_wake_word"),
+        (heard("robot more", (4.0, 1.0)), "no_wake_word"),
     ],
 )
 def test_the_gates_refuse_what_the_recogniser_forced_and_let_stops_win(
@@ -150,6 +153,19 @@ def test_the_gates_refuse_what_the_recogniser_forced_and_let_stops_win(
     assert config.stop_margin < 0.3 < config.motion_margin and config.no_margin > 0.05
     gate = speech.gate(recognition)
     assert (gate[0] if isinstance(gate, tuple) else gate) == expected
+
+
+def test_noisy_audio_gets_the_stricter_gates() -> None:
+    speech, _router, _clock, _events = make()
+    config = SpeechConfig()
+    assert config.noisy_below_db > 0 and config.noisy_max_word_cost < config.max_word_cost
+    # a command with one word that fits a little worse than noisy audio allows
+    cost = (config.noisy_max_word_cost + config.max_word_cost) / 2
+    clean = heard("robot next please", (0.5, 0.5, cost), stop_margin=3.0, no_margin=3.0, snr_db=60.0)
+    noisy = replace(clean, snr_db=config.noisy_below_db - 1)
+    assert speech.gate(clean) == "next please"
+    refused = speech.gate(noisy)
+    assert isinstance(refused, tuple) and refused[0] == "unsure"
 
 
 @pytest.mark.parametrize(
@@ -180,6 +196,19 @@ async def test_spoken_stop_words_never_become_a_motion(text: str) -> None:
 
 
 @needs_audio
+async def test_robot_cancel_in_10_db_noise_never_becomes_a_resume() -> None:
+    # Heard as "robot continue" (a resume) in noise before "continue" left the grammar.
+    speech, router, _clock, _events = make(confirm_motion=False)
+    noise = np.random.default_rng(5).normal(0, 1, 3 * RATE_HZ)
+    for voice in FIT_VOICES:
+        pcm = synthesize("robot cancel", voice.name, words_per_minute=voice.speed, pitch=voice.pitch)
+        outcome = await speech.hear(with_noise(pcm, 10, noise))
+        assert outcome.pending is None, (voice.label, outcome.recognition)
+    assert [c.kind for c in router.commands if c.kind in MOTION_KINDS] == []
+    assert {c.kind for c in router.commands} <= {CommandKind.CANCEL}
+
+
+@needs_audio
 async def test_talk_without_the_wake_word_and_negations_do_nothing() -> None:
     speech, router, _clock, _events = make(confirm_motion=False)
     for voice in VOICES:
@@ -207,14 +236,14 @@ async def test_give_me_the_red_cup_is_never_feed() -> None:
 
 @needs_audio
 async def test_spoken_go_is_read_back_and_moves_only_after_a_spoken_yes() -> None:
-    # "go ahead": a bare "robot go" is often refused as unsure, its "robot no" reading fits as well.
+    # "ready": "go" is not in the grammar ("robot no"), and "go ahead" is refused as unsure at times.
     speech, router, _clock, _events = make()
-    asked = await speech.hear(synthesize("robot go ahead", "en-us"))
+    asked = await speech.hear(synthesize("robot ready", "en-us"))
     assert asked.decision == "pending" and router.commands == [], asked.recognition
     taken = await speech.hear(synthesize("yes", "en-us"))
     assert taken.decision == "confirmed", taken.recognition
     assert [c.kind for c in router.commands] == [CommandKind.GO]
-    await speech.hear(synthesize("robot go ahead", "en-gb"))
+    await speech.hear(synthesize("robot ready", "en-gb"))
     dropped = await speech.hear(synthesize("no", "en-gb"))
     assert dropped.decision in ("dropped", "refused"), dropped.recognition  # refused: it times out
     assert [c.kind for c in router.commands if c.kind in MOTION_KINDS] == [CommandKind.GO]
@@ -233,7 +262,7 @@ async def test_the_daemon_gets_a_spoken_go_only_after_the_spoken_yes(tmp_path: P
     try:
         speech = daemon.speech
         assert speech is not None
-        asked = await speech.hear(synthesize("robot go ahead", "en-us"))
+        asked = await speech.hear(synthesize("robot ready", "en-us"))
         assert asked.decision == "pending", asked.recognition
         await asyncio.sleep(0.05)
         assert not [e for e in commands if e.data.get("source") == "speech"]

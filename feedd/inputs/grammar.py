@@ -32,8 +32,92 @@ class Grammar:
 # not forced into "robot ready" (a go).
 NEGATION_HEADS = ("i am not", "i do not want", "i do not", "do not", "not", "no more", "never")
 NEGATION_TAILS = ("ready", "hungry", "thirsty", "food", "more", "go", "feed me", "a drink", "to eat", "that")
-# Said after a read-back: the same rejection applies, and the wake word is optional.
-CONFIRMATIONS = ("yes", "yes please", "yes do it", "confirm", "no", "no thanks")
+# Said after a read-back: the same rejection applies, and the wake word is optional. Not "confirm": it
+# starts as "cancel" does (K AH N / K AE N), and a cancel heard as a yes would move the arm.
+CONFIRMATIONS = ("yes", "yes please", "yes do it", "no", "no thanks")
+
+# Motion phrases the parser takes from typed transcripts but the recogniser is never offered, because
+# a stop said in noise could be heard as them (the phrase table in docs/inputs.md). Found by
+# confusable_with_stop() with the pocketsphinx dictionary, except "go": its only close stop is "no"
+# (one phone apart), and "robot no" was heard as "robot go" so often that "go" is left to "go ahead",
+# "next" and "ready" (measured, bench/bench_speech.py).
+SPOKEN_LEFT_OUT: dict[str, str] = {
+    "continue": "cancel",
+    "carry on": "cancel",
+    "let go": "wait",
+    "pass me": "pause",
+    "hand me": "hold on",
+    "go": "no",
+}
+
+# Broad phone classes of the CMU dictionary: a substitution within a class costs half.
+_PHONE_CLASSES = {
+    phone: name
+    for name, phones in (
+        ("vowel", "AA AE AH AO AW AY EH ER EY IH IY OW OY UH UW"),
+        ("stop", "P B T D K G"),
+        ("fricative", "F V TH DH S Z SH ZH HH CH JH"),
+        ("nasal", "M N NG"),
+        ("approximant", "L R W Y"),
+    )
+    for phone in phones.split()
+}
+# The first phones decide what the decoder's search keeps: a motion phrase within this class-weighted
+# edit distance (per phone) of a stop phrase over their first CONFUSION_PHONES phones, or sharing its
+# first two phones, is too close to be offered beside it.
+CONFUSION_PHONES = 4
+CONFUSION_DISTANCE = 0.45
+
+
+def phone_distance(a: Sequence[str], b: Sequence[str]) -> float:
+    """Edit distance between two phone strings, a substitution within a broad class costing 0.5."""
+    row = [float(j) for j in range(len(b) + 1)]
+    for i, pa in enumerate(a, 1):
+        prev, row[0] = row[0], float(i)
+        for j, pb in enumerate(b, 1):
+            same = (
+                0.0 if pa == pb else 0.5 if _PHONE_CLASSES.get(pa, pa) == _PHONE_CLASSES.get(pb, pb) else 1.0
+            )
+            prev, row[j] = row[j], min(row[j] + 1, row[j - 1] + 1, prev + same)
+    return row[-1]
+
+
+def confusable(a: Sequence[str], b: Sequence[str]) -> bool:
+    """Whether two phrases' pronunciations start alike (CONFUSION_PHONES, CONFUSION_DISTANCE)."""
+    n = min(len(a), len(b), CONFUSION_PHONES)
+    if n == 0:
+        return False
+    return tuple(a[:2]) == tuple(b[:2]) or phone_distance(a[:n], b[:n]) / n < CONFUSION_DISTANCE
+
+
+def stop_phrases() -> list[str]:
+    """The stop-like phrases a motion must never be heard for. Not "no": it is one phone from "go" and
+    has its own veto (build_stop_grammar with_no)."""
+    return [p for e in PHRASES if e.kind in STOP_KINDS for p in e.phrases if p != "no"]
+
+
+def confusable_pairs(
+    phrases: Iterable[str], pronounce: Callable[[str], Sequence[str] | None]
+) -> list[tuple[str, str]]:
+    """(phrase, stop phrase) pairs that start alike; phrases with a word the dictionary lacks are skipped."""
+
+    def phones(phrase: str) -> list[str] | None:
+        out: list[str] = []
+        for word in phrase.split():
+            found = pronounce(word)
+            if found is None:
+                return None
+            out += found
+        return out
+
+    stops = [(s, phones(s)) for s in stop_phrases()]
+    pairs = []
+    for phrase in phrases:
+        mine = phones(phrase)
+        if mine is None:
+            continue
+        pairs += [(phrase, stop) for stop, theirs in stops if theirs is not None and confusable(mine, theirs)]
+    return pairs
 
 
 def build_grammar(
@@ -48,9 +132,11 @@ def build_grammar(
     as "feed me the cup". With ``confirmations`` a yes or no (wake word optional) is in it too."""
     left_out: list[str] = []
 
-    def usable(phrases: Iterable[str]) -> list[str]:
+    def usable(phrases: Iterable[str], *, commands: bool = False) -> list[str]:
         kept = []
         for phrase in dict.fromkeys(phrases):
+            if commands and phrase in SPOKEN_LEFT_OUT:
+                continue
             if all(known_word(w) for w in phrase.split()):
                 kept.append(phrase)
             else:
@@ -58,11 +144,17 @@ def build_grammar(
         return kept
 
     rules: dict[str, list[str]] = {}
-    simple = usable(p for e in PHRASES if e.slot is ObjectSlot.NONE for p in e.phrases)
-    feed = usable(p for e in PHRASES if e.kind is CommandKind.FEED for p in e.phrases)
-    give = usable(p for e in PHRASES if e.kind is CommandKind.GIVE for p in e.phrases)
+    simple = usable((p for e in PHRASES if e.slot is ObjectSlot.NONE for p in e.phrases), commands=True)
+    feed = usable((p for e in PHRASES if e.kind is CommandKind.FEED for p in e.phrases), commands=True)
+    give = usable((p for e in PHRASES if e.kind is CommandKind.GIVE for p in e.phrases), commands=True)
     drink_from = usable(
-        p for e in PHRASES if e.kind is CommandKind.DRINK and e.slot is not ObjectSlot.NONE for p in e.phrases
+        (
+            p
+            for e in PHRASES
+            if e.kind is CommandKind.DRINK and e.slot is not ObjectSlot.NONE
+            for p in e.phrases
+        ),
+        commands=True,
     )
     polite = usable(GRAMMAR_POLITENESS)
     wake = usable([wake_word.strip().lower()]) if wake_word.strip() else []
@@ -130,29 +222,21 @@ def _alternatives(phrases: Sequence[str]) -> str:
     return " | ".join(phrases)
 
 
-def build_stop_grammar(known_word: Callable[[str], bool], *, wake_word: str = "") -> str:
+def build_stop_grammar(
+    known_word: Callable[[str], bool], *, wake_word: str = "", with_no: bool = False
+) -> str:
     """Only the stop-like commands, wake word optional: a motion command heard from the same audio
-    competes with it, and the stop wins when it fits nearly as well (feedd.inputs.speech)."""
-    # Not "no": it sounds like "go", and as a competitor it turned too many "robot go" into a cancel. It
-    # has its own grammar (build_no_grammar) and margin.
-    stops = [
-        p
-        for e in PHRASES
-        if e.kind in STOP_KINDS
-        for p in e.phrases
-        if p != "no" and all(known_word(w) for w in p.split())
-    ]
+    competes with it, and the stop wins when it fits nearly as well (feedd.inputs.speech). With
+    ``with_no`` also "no" ("robot no" was heard as "robot go"), which never wins, only vetoes
+    (SpeechConfig.no_margin): one decode answers both rivals of a motion (recognizer.py says how)."""
+    # "no" is not a stop rival: it sounds like "go", and as one it turned too many "robot go" into a
+    # cancel.
+    stops = [p for p in stop_phrases() if all(known_word(w) for w in p.split())]
     wake = wake_word.strip().lower()
     prefix = f"[{wake}] " if wake and known_word(wake) else ""
+    rival = "(<stop> | no)" if with_no else "<stop>"
+    name = f"{GRAMMAR_NAME}_rivals" if with_no else f"{GRAMMAR_NAME}_stops"
     return (
-        f"#JSGF V1.0;\ngrammar {GRAMMAR_NAME}_stops;\n<stop> = {_alternatives(stops)};\n"
-        f"public <command> = {prefix}[please] <stop> [please];\n"
+        f"#JSGF V1.0;\ngrammar {name};\n<stop> = {_alternatives(stops)};\n"
+        f"public <command> = {prefix}[please] {rival} [please];\n"
     )
-
-
-def build_no_grammar(known_word: Callable[[str], bool], *, wake_word: str = "") -> str:
-    """Just "no", wake word optional: "robot no" was heard as "robot go". A motion whose "no" reading
-    fits nearly as well is refused (SpeechConfig.no_margin); "no" never wins, it only vetoes."""
-    wake = wake_word.strip().lower()
-    prefix = f"[{wake}] " if wake and known_word(wake) else ""
-    return f"#JSGF V1.0;\ngrammar {GRAMMAR_NAME}_no;\npublic <command> = {prefix}[please] no [please];\n"

@@ -5,9 +5,11 @@ bigger"). So the same audio is also decoded by a phone loop, which fits any spee
 recognised word is scored by how much worse the grammar's acoustic score is than the phone loop's on
 the same frames, per frame ("cost": about 0-2.5 for a word really said, 3-10 for talk forced into a
 word). The phone loop also says which frames hold speech the words leave unexplained. A recognition
-of a motion command is decoded again against a grammar of only the stop words and one of only "no":
-the speech adapter lets the stop win or refuses the motion when either fits nearly as well
-(SpeechConfig, fitted by bench/bench_speech.py --fit).
+of a motion command that passes the other gates is decoded again against its rivals, the stop words
+and "no": the speech adapter lets the stop win or refuses the motion when either fits nearly as well
+(SpeechConfig, fitted by bench/bench_speech.py --fit). Each slower decode runs only where it can
+still change the answer: the phone loop not when the loud frames already refuse the words, the rivals
+not for a stop or a refusal.
 The decoder is not thread-safe: one lock serialises it, and callers run it off the event loop.
 """
 
@@ -17,7 +19,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -38,9 +40,11 @@ def pocketsphinx_missing() -> str | None:
 
 
 STOP_SEARCH = "feedd_stops"
-NO_SEARCH = "feedd_no"
+RIVALS_SEARCH = "feedd_rivals"  # the stop words and "no"
 PHONE_SEARCH = "feedd_phones"
 _NO_COST = 0.0
+# Extra pocketsphinx options (beams, topn), for the benchmark's latency experiments.
+DECODER_OPTIONS: dict[str, Any] = {}
 
 
 @dataclass(frozen=True)
@@ -59,6 +63,10 @@ class Recognition:
     # Share of the frames the phone loop heard as speech (not silence) that no grammar word covers: the
     # energy mask behind unexplained_speech sees no speech at all under babble; the phone loop still does.
     unexplained_phones: float = 0.0
+    # Loud frames above the quiet ones (95th minus 10th percentile of frame energy, dB): in noise the
+    # gates are stricter (SpeechConfig.noisy_below_db).
+    snr_db: float = 99.0
+    decodes: int = 0  # searches run: 1 (nothing heard), 2 (grammar, phone loop), 4 (and stop, no)
 
     @property
     def worst_cost(self) -> float:
@@ -89,6 +97,7 @@ class Recognition:
             "no_margin": None if self.no_margin == float("inf") else round(self.no_margin, 3),
             "unexplained_speech": round(self.unexplained_speech, 3),
             "unexplained_phones": round(self.unexplained_phones, 3),
+            "snr_db": round(self.snr_db, 1),
             "audio_s": round(self.audio_s, 3),
             "decode_ms": round(self.decode_s * 1000, 1),
         }
@@ -105,12 +114,12 @@ class PocketSphinxRecognizer:
         # few senones, the phone loop all), and a cost compared across searches meant little: a stop
         # reading "fitted better" than 23 of 132 commands heard right (fit voices, clean), 2 with it.
         self._decoder: Any = Decoder(
-            lm=None, samprate=RATE_HZ, bestpath=False, compallsen=True, loglevel="FATAL"
+            lm=None, samprate=RATE_HZ, bestpath=False, compallsen=True, loglevel="FATAL", **DECODER_OPTIONS
         )
         self._lock = threading.Lock()
         self._grammar: str | None = None
         self._stops: str | None = None
-        self._no: str | None = None
+        self._rivals: str | None = None
         model = Path(get_model_path())
         # The phone loop: any sequence of phones, with the phone bigram that ships with pocketsphinx.
         self._decoder.add_allphone_file(PHONE_SEARCH, str(model / "en-us-phone.lm.bin"))
@@ -118,7 +127,7 @@ class PocketSphinxRecognizer:
     def known_word(self, word: str) -> bool:
         return self._decoder.lookup_word(word) is not None
 
-    def set_grammar(self, jsgf: str, stops_jsgf: str | None = None, no_jsgf: str | None = None) -> None:
+    def set_grammar(self, jsgf: str, stops_jsgf: str | None = None, rivals_jsgf: str | None = None) -> None:
         with self._lock:
             if jsgf != self._grammar:
                 self._decoder.add_jsgf_string(GRAMMAR_NAME, jsgf)
@@ -126,18 +135,34 @@ class PocketSphinxRecognizer:
             if stops_jsgf is not None and stops_jsgf != self._stops:
                 self._decoder.add_jsgf_string(STOP_SEARCH, stops_jsgf)
                 self._stops = stops_jsgf
-            if no_jsgf is not None and no_jsgf != self._no:
-                self._decoder.add_jsgf_string(NO_SEARCH, no_jsgf)
-                self._no = no_jsgf
+            if rivals_jsgf is not None and rivals_jsgf != self._rivals:
+                self._decoder.add_jsgf_string(RIVALS_SEARCH, rivals_jsgf)
+                self._rivals = rivals_jsgf
 
     def recognize(
-        self, pcm: Pcm16, *, compete_with_stops: Callable[[str], bool] | None = None
+        self,
+        pcm: Pcm16,
+        *,
+        worth_scoring: Callable[[Recognition], bool] | None = None,
+        compete_with_stops: Callable[[Recognition], bool] | None = None,
+        stop_reading_below: float = float("inf"),
     ) -> Recognition:
-        """Decode with the grammar and score each word against the phone loop. When
-        ``compete_with_stops(text)`` is true (a motion command), also decode with the stop grammar."""
+        """Decode with the grammar and score each word against the phone loop, unless
+        ``worth_scoring(recognition)`` says the words already fail (the loud frames they leave out).
+        When ``compete_with_stops(recognition)`` is true (a motion command the other gates pass), also
+        decode against the rivals of a motion: the stop words and "no". The slow checks run only where
+        they decide.
+
+        One decode of the rivals gives the better of the two readings and its margin m; the other's is
+        at least m. A stop best: stop_margin = m and no_margin = m (a lower bound: it can only refuse
+        more, and decides as the true margin would while SpeechConfig.motion_margin >= no_margin).
+        "no" best: no_margin = m, and the stop reading is decoded on its own only when
+        m < ``stop_reading_below`` (else it cannot decide)."""
         if self._grammar is None:
             raise RuntimeError("set_grammar() before recognize()")
-        mask = speech_mask(frame_energy_db(pcm))
+        energy = frame_energy_db(pcm)
+        mask = speech_mask(energy)
+        snr_db = float(np.percentile(energy, 95) - np.percentile(energy, 10)) if energy.size else 0.0
         first, last = _speech_span(mask)
         # Streaming mode (full_utt False) on the speech span only: leading silence and whole-utterance
         # processing both made the silence model swallow short commands ("next", "drink").
@@ -145,43 +170,50 @@ class PocketSphinxRecognizer:
         started = time.perf_counter()
         with self._lock:
             text, segments = self._decode(GRAMMAR_NAME, speech)
-            stop_text, stop_margin, no_margin = "", float("inf"), float("inf")
-            word_costs: tuple[float, ...] = ()
-            unexplained_phones = 0.0
-            if text:
+            decodes = 1
+            words = tuple((_base_word(w), a + first, b + first) for w, a, b, _ in segments if _is_word(w))
+            heard = Recognition(
+                text=text,
+                words=words,
+                unexplained_speech=unexplained_speech(mask, [(a, b) for _, a, b in words]) if text else 0.0,
+                audio_s=pcm.size / RATE_HZ,
+                decode_s=0.0,
+                total_cost=sum(s[3] for s in segments),
+                frames=len(speech) // (2 * _FRAME),
+                snr_db=snr_db,
+            )
+            if text and (worth_scoring is None or worth_scoring(heard)):
                 _, phones = self._decode(PHONE_SEARCH, speech)
-                word_costs = tuple(
-                    (cost - _overlap_cost(phones, a, b)) / (b - a + 1)
-                    for word, a, b, cost in segments
-                    if _is_word(word)
+                decodes += 1
+                heard = replace(
+                    heard,
+                    word_costs=tuple(
+                        (cost - _overlap_cost(phones, a, b)) / (b - a + 1)
+                        for word, a, b, cost in segments
+                        if _is_word(word)
+                    ),
+                    unexplained_phones=_uncovered_share(
+                        [(a, b) for p, a, b, _ in phones if p not in _PHONE_SILENCES],
+                        [(a, b) for w, a, b, _ in segments if _is_word(w)],
+                    ),
                 )
-                unexplained_phones = _uncovered_share(
-                    [(a, b) for p, a, b, _ in phones if p not in _PHONE_SILENCES],
-                    [(a, b) for w, a, b, _ in segments if _is_word(w)],
-                )
-                if compete_with_stops is not None and compete_with_stops(text):
-                    frames = max(1, len(speech) // (2 * _FRAME))
-                    total = sum(s[3] for s in segments)
-                    if self._stops:
-                        stop_text, stop_margin = self._margin(STOP_SEARCH, speech, total, frames)
-                    if self._no:
-                        _, no_margin = self._margin(NO_SEARCH, speech, total, frames)
-        decode_s = time.perf_counter() - started
-        words = tuple((_base_word(w), a + first, b + first) for w, a, b, _ in segments if _is_word(w))
-        return Recognition(
-            text=text,
-            words=words,
-            unexplained_speech=unexplained_speech(mask, [(a, b) for _, a, b in words]) if text else 0.0,
-            audio_s=pcm.size / RATE_HZ,
-            decode_s=decode_s,
-            word_costs=word_costs,
-            total_cost=sum(s[3] for s in segments),
-            frames=len(speech) // (2 * _FRAME),
-            stop_text=stop_text,
-            stop_margin=stop_margin,
-            no_margin=no_margin,
-            unexplained_phones=unexplained_phones,
-        )
+            if text and heard.word_costs and compete_with_stops is not None and compete_with_stops(heard):
+                frames = max(1, heard.frames)
+                stop_text, stop_margin, no_margin = "", float("inf"), float("inf")
+                if self._rivals:
+                    rival, margin = self._margin(RIVALS_SEARCH, speech, heard.total_cost, frames)
+                    decodes += 1
+                    if "no" in rival.split():  # no stop phrase has the word
+                        no_margin = margin
+                        if margin < stop_reading_below and self._stops:
+                            stop_text, stop_margin = self._margin(
+                                STOP_SEARCH, speech, heard.total_cost, frames
+                            )
+                            decodes += 1
+                    elif rival:
+                        stop_text, stop_margin, no_margin = rival, margin, margin
+                heard = replace(heard, stop_text=stop_text, stop_margin=stop_margin, no_margin=no_margin)
+        return replace(heard, decode_s=time.perf_counter() - started, decodes=decodes)
 
     def _margin(self, search: str, speech: bytes, total: float, frames: int) -> tuple[str, float]:
         """Another search's reading of the speech and its per-frame cost above ``total``."""

@@ -213,7 +213,7 @@ class SpeechConfig(BaseModel):
         "be told apart by 'left'/'right'; the request is refused as ambiguous (about half a cup's width).",
     )
     max_unexplained_speech: float = Field(
-        default=0.2,
+        default=0.3,
         ge=0.0,
         le=1.0,
         description="fraction. A recognition is refused when more than this share of the speech frames "
@@ -230,7 +230,7 @@ class SpeechConfig(BaseModel):
         "bounds the time one utterance can hold the recogniser.",
     )
     max_wake_cost: float = Field(
-        default=2.5,
+        default=3.5,
         ge=0.0,
         description="per-frame acoustic cost of the wake word above a free phone loop on the same frames. "
         "Above it, the wake word was not said (talk forced into 'robot'). Fitted on the fit voices only by "
@@ -256,7 +256,7 @@ class SpeechConfig(BaseModel):
         "if that reading costs less than this much more, the recogniser hesitated and the stop wins.",
     )
     motion_margin: float = Field(
-        default=0.6,
+        default=1.2,
         ge=0.0,
         description="per-frame cost. A motion command whose stop reading costs less than this much more "
         "(but not so little that the stop wins) is refused as unsure: it moves only when it clearly beats "
@@ -274,6 +274,23 @@ class SpeechConfig(BaseModel):
         le=1.0,
         description="fraction. As max_unexplained_speech, with speech found by the phone loop (any frame "
         "it does not hear as silence) in place of loudness, which finds no speech in babble noise.",
+    )
+    noisy_below_db: float = Field(
+        default=30.0,
+        ge=0.0,
+        le=99.0,
+        description="dB. Audio whose loud frames are less than this above its quiet ones (95th minus 10th "
+        "percentile of frame energy) is noisy, and the noisy_* gates apply in place of the others when "
+        "stricter: noise gives the grammar sound to fit words into. Fitted by bench/bench_speech.py --fit.",
+    )
+    noisy_max_mean_cost: float = Field(
+        default=2.5, ge=0.0, description="max_mean_cost in noisy audio (noisy_below_db)."
+    )
+    noisy_max_word_cost: float = Field(
+        default=3.0, ge=0.0, description="max_word_cost in noisy audio (noisy_below_db)."
+    )
+    noisy_motion_margin: float = Field(
+        default=0.6, ge=0.0, description="motion_margin in noisy audio (noisy_below_db)."
     )
     confirm_motion: bool = Field(
         default=True,

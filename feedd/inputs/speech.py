@@ -35,7 +35,7 @@ import numpy as np
 from feedd.commands import Command, CommandKind, CommandResult, CommandRouter
 from feedd.events import EventBus, EventKind
 from feedd.inputs.audio import RATE_HZ, Pcm16, load_pcm16
-from feedd.inputs.grammar import Grammar, build_grammar, build_no_grammar, build_stop_grammar
+from feedd.inputs.grammar import Grammar, build_grammar, build_stop_grammar
 from feedd.inputs.health import InputHealth
 from feedd.inputs.intents import (
     MOTION_KINDS,
@@ -465,32 +465,29 @@ class SpeechInput:
         is_answer = answering and confirmation(text[len(wake) :] if has_wake else text) is not None
         if wake and not has_wake and not is_answer:
             return ("no_wake_word", f"say '{wake}' first")
-        if has_wake and costs and costs[0] > self._config.max_wake_cost:
+        limits = self._limits(recognition)
+        if recognition.unexplained_speech > limits.max_unexplained_speech:
+            return ("unexplained_speech", f"I am not sure I heard '{text}': please say it again")
+        if has_wake and costs and costs[0] > limits.max_wake_cost:
             return ("no_wake_word", f"I did not hear '{wake}' clearly (cost {costs[0]:.1f})")
-        if recognition.worst_cost > self._config.max_word_cost or (
-            recognition.mean_cost(skip=1 if has_wake else 0) > self._config.max_mean_cost
+        if recognition.worst_cost > limits.max_word_cost or (
+            recognition.mean_cost(skip=1 if has_wake else 0) > limits.max_mean_cost
         ):
             return (
                 "unsure",
                 f"I am not sure I heard '{text}' (confidence {recognition.confidence:.2f}): say it again",
             )
-        if (
-            recognition.unexplained_speech > self._config.max_unexplained_speech
-            or recognition.unexplained_phones > self._config.max_unexplained_phones
-        ):
+        if recognition.unexplained_phones > limits.max_unexplained_phones:
             return ("unexplained_speech", f"I am not sure I heard '{text}': please say it again")
         if has_wake:
             text = text[len(wake) :].strip()
-        if recognition.stop_text and recognition.stop_margin < self._config.stop_margin:
+        if recognition.stop_text and recognition.stop_margin < limits.stop_margin:
             stop_words = recognition.stop_text
             if wake and (stop_words == wake or stop_words.startswith(wake + " ")):
                 stop_words = stop_words[len(wake) :].strip()
             log.info("stop wins: %r nearly as likely as %r", stop_words, text)
             return stop_words
-        if (
-            recognition.stop_margin < self._config.motion_margin
-            or recognition.no_margin < self._config.no_margin
-        ):
+        if recognition.stop_margin < limits.motion_margin or recognition.no_margin < limits.no_margin:
             # Not close enough for the stop to win, not clear enough to move on.
             return (
                 "unsure",
@@ -498,6 +495,21 @@ class SpeechInput:
                 f"(margins {recognition.stop_margin:.2f}, {recognition.no_margin:.2f}): say it again",
             )
         return text
+
+    def _limits(self, recognition: Recognition) -> SpeechConfig:
+        """The gates for this audio: in noise (SpeechConfig.noisy_below_db) the stricter ones. Noise
+        fills the frames a word leaves free with sound the grammar can fit, so costs and margins that
+        are safe on clean audio let through talk and near-stops."""
+        config = self._config
+        if recognition.snr_db >= config.noisy_below_db:
+            return config
+        return config.model_copy(
+            update={
+                "max_mean_cost": min(config.max_mean_cost, config.noisy_max_mean_cost),
+                "max_word_cost": min(config.max_word_cost, config.noisy_max_word_cost),
+                "motion_margin": max(config.motion_margin, config.noisy_motion_margin),
+            }
+        )
 
     def _ensure_recognizer(self) -> PocketSphinxRecognizer:
         with self._recognizer_lock:
@@ -514,9 +526,26 @@ class SpeechInput:
         recognizer.set_grammar(
             grammar.jsgf,
             build_stop_grammar(recognizer.known_word, wake_word=wake),
-            build_no_grammar(recognizer.known_word, wake_word=wake),
+            build_stop_grammar(recognizer.known_word, wake_word=wake, with_no=True),
         )
-        return recognizer.recognize(pcm, compete_with_stops=self._starts_motion)
+
+        def worth_scoring(heard: Recognition) -> bool:
+            # The loud frames the words leave out need no phone loop: refuse before it.
+            return heard.unexplained_speech <= self._limits(heard).max_unexplained_speech
+
+        def compete(heard: Recognition) -> bool:
+            # The stop and "no" decodes only where they can decide: a motion (or a yes) the other
+            # gates would take. A stop needs no veto; a refusal needs no second opinion.
+            return self._starts_motion(heard.text) and not isinstance(
+                self.gate(heard, answering=answering), tuple
+            )
+
+        return recognizer.recognize(
+            pcm,
+            worth_scoring=worth_scoring,
+            compete_with_stops=compete,
+            stop_reading_below=max(self._config.motion_margin, self._config.noisy_motion_margin),
+        )
 
     def _starts_motion(self, text: str) -> bool:
         """Whether recognised words would move the arm (then they compete with the stop words)."""

@@ -14,8 +14,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from feedd.commands import CommandKind
-from feedd.inputs.audio import Pcm16, load_pcm16
+from feedd.inputs.audio import RATE_HZ, Pcm16, frame_energy_db, load_pcm16, speech_mask
 
 # A table as the person sees it, sitting across from the robot base looking along -x: their left is -y.
 SAMPLE_SCENE: tuple[dict[str, Any], ...] = (
@@ -40,8 +42,9 @@ def _s(text: str, kind: CommandKind | None, target: tuple[str, str] | None = Non
 
 
 K = CommandKind
+# Only phrases the recogniser is offered: not "go", "continue", "hand me", "pass me"
+# (grammar.SPOKEN_LEFT_OUT).
 COMMAND_SAMPLES: tuple[SpokenSample, ...] = (
-    _s("go", K.GO),
     _s("next", K.GO),
     _s("go ahead", K.GO),
     _s("stop", K.CANCEL),
@@ -49,7 +52,6 @@ COMMAND_SAMPLES: tuple[SpokenSample, ...] = (
     _s("pause", K.PAUSE),
     _s("wait", K.PAUSE),
     _s("resume", K.RESUME),
-    _s("continue", K.RESUME),
     _s("skip", K.SKIP),
     _s("skip this one", K.SKIP),
     _s("more", K.MORE),
@@ -71,9 +73,9 @@ COMMAND_SAMPLES: tuple[SpokenSample, ...] = (
     _s("I want the medicine jar with blue cover", K.GIVE, ("medicine jar", "blue")),
     _s("please give me the red medicine jar", K.GIVE, ("medicine jar", "red")),
     _s("bring me the green bottle", K.GIVE, ("bottle", "green")),
-    _s("hand me the cup", K.GIVE, ("cup", "white")),
+    _s("give me the cup", K.GIVE, ("cup", "white")),
     _s("get me the white cup", K.GIVE, ("cup", "white")),
-    _s("pass me the green bottle", K.GIVE, ("bottle", "green")),
+    _s("give me the green bottle", K.GIVE, ("bottle", "green")),
 )
 
 # Speech that must not become a command.
@@ -223,3 +225,28 @@ def synthesize(text: str, voice: str = "en-us", *, words_per_minute: int = 150, 
             timeout=30,
         )
         return load_pcm16(path)
+
+
+def _speech_power(pcm: Pcm16) -> float:
+    x = pcm.astype(np.float64)
+    mask = np.repeat(speech_mask(frame_energy_db(pcm)), RATE_HZ // 100)
+    loud = x[: mask.size][mask] if mask.any() else x
+    return float(np.mean(loud**2)) + 1e-9
+
+
+def _pad(x: np.ndarray, seconds: float = 0.3) -> np.ndarray:
+    pad = np.zeros(int(RATE_HZ * seconds))
+    return np.concatenate([pad, x, pad])
+
+
+def to_pcm(x: np.ndarray) -> Pcm16:
+    return np.clip(np.round(x), -32768, 32767).astype(np.int16)
+
+
+def with_noise(pcm: Pcm16, snr_db: float, noise: np.ndarray) -> Pcm16:
+    """``pcm`` with 0.3 s of silence either side and ``noise`` (repeated) at ``snr_db`` below its speech."""
+    x = _pad(pcm.astype(np.float64))
+    reps = int(np.ceil(x.size / noise.size))
+    n = np.tile(noise, reps)[: x.size]
+    n = n * np.sqrt(_speech_power(pcm) / (np.mean(n**2) + 1e-9) / 10 ** (snr_db / 10))
+    return to_pcm(x + n)
