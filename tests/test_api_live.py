@@ -193,7 +193,7 @@ WAV = {"Content-Type": "audio/wav"}
 @pytest.mark.skipif(shutil.which("espeak-ng") is None, reason="espeak-ng (Debian package) is not installed")
 async def test_a_spoken_wav_over_http_is_recognised_into_a_command(live: Live, tmp_path: Path) -> None:
     wav = tmp_path / "next.wav"
-    speak = ["espeak-ng", "-v", "en-us", "-w", str(wav), "robot next please"]
+    speak = ["espeak-ng", "-v", "en-us", "-w", str(wav), "robot ready"]
     await asyncio.to_thread(subprocess.run, speak, check=True)
     async with live.http() as http:
         heard = await http.post("/api/v1/speech/audio", content=wav.read_bytes(), headers=WAV)
@@ -201,6 +201,9 @@ async def test_a_spoken_wav_over_http_is_recognised_into_a_command(live: Live, t
     assert heard.json()["understood"] is True, heard.json()
     assert heard.json()["decision"] == "pending", heard.json()  # read back, waiting for a yes
     assert heard.json()["pending"]["command"] == "go"
+    # Decoding holds the GIL in pocketsphinx's binding; the control loop must still have fed the
+    # driver's watchdog throughout (one whole-utterance call once tripped it and faulted the daemon).
+    assert live.daemon.controller.state.value == "idle", live.daemon.controller.status().get("fault")
 
 
 async def flood_telemetry(live: Live, count: int = 4000, size: int = 2000) -> None:

@@ -224,7 +224,10 @@ class PocketSphinxRecognizer:
         """Text and segments (word, first frame, last frame, -log acoustic score) of one search."""
         self._decoder.activate_search(search)
         self._decoder.start_utt()
-        self._decoder.process_raw(speech, False, False)
+        # The binding holds the GIL for a whole call: one call per utterance (60-250 ms) froze the
+        # control loop past its watchdog. Chunks of 0.1 s give the loop the GIL between them.
+        for start in range(0, len(speech), _CHUNK_BYTES):
+            self._decoder.process_raw(speech[start : start + _CHUNK_BYTES], False, False)
         self._decoder.end_utt()
         hyp = self._decoder.hyp()
         segments = [
@@ -235,6 +238,7 @@ class PocketSphinxRecognizer:
 
 
 _FRAME = round(RATE_HZ * FRAME_S)
+_CHUNK_BYTES = 2 * RATE_HZ // 10  # 0.1 s of 16-bit mono audio per decoder call
 _LEAD_FRAMES = 5  # 50 ms before the first loud frame: the onset of a consonant
 _TAIL_FRAMES = 20  # 200 ms after the last: the release of a final stop ("stop", "drink")
 

@@ -169,6 +169,10 @@ class SpeechInput:
             self._health.set_listening(False, "disabled")
             return
         missing = pocketsphinx_missing()
+        if not missing:
+            # Loading the acoustic model holds the GIL for ~0.15 s: do it now, before the daemon arms
+            # the driver's watchdog, not on the first utterance in the middle of a meal.
+            await asyncio.to_thread(self._ensure_recognizer)
         source = self._config.audio_source
         if source == "none":
             detail = "transcripts only" + (f" ({missing})" if missing else "; WAV files recognised")
