@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import threading
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -116,8 +117,17 @@ def bowl_mesh(segments: int = 32, rings: int = 10) -> tuple[list[list[float]], l
     return vertices, indices
 
 
-def create_bowl(client: int) -> int:
+def create_bowl(
+    client: int,
+    *,
+    position: Sequence[float] | None = None,
+    scale: float = 1.0,
+    rgba: Sequence[float] = world.BOWL_RGBA,
+) -> int:
+    """The concave bowl as a static mesh: the feeding bowl by default, or a scaled one elsewhere."""
     vertices, indices = bowl_mesh()
+    if scale != 1.0:
+        vertices = (np.asarray(vertices) * scale).tolist()
     collision = pb.createCollisionShape(
         pb.GEOM_MESH,
         vertices=vertices,
@@ -126,7 +136,7 @@ def create_bowl(client: int) -> int:
         physicsClientId=client,
     )
     visual = pb.createVisualShape(
-        pb.GEOM_MESH, vertices=vertices, indices=indices, rgbaColor=world.BOWL_RGBA, physicsClientId=client
+        pb.GEOM_MESH, vertices=vertices, indices=indices, rgbaColor=list(rgba), physicsClientId=client
     )
     # Maximal coordinates: a static rigid body does not join the grains' simulation island,
     # a static multibody would keep it awake.
@@ -134,7 +144,7 @@ def create_bowl(client: int) -> int:
         0,
         collision,
         visual,
-        basePosition=world.BOWL_CENTRE.tolist(),
+        basePosition=list(position) if position is not None else world.BOWL_CENTRE.tolist(),
         useMaximalCoordinates=True,
         physicsClientId=client,
     )

@@ -23,7 +23,7 @@ import pybullet as pb
 
 from feedd.drivers.protocol import FloatArray
 from sim import world
-from sim.food import bowl_mesh
+from sim.food import create_bowl
 from sim.settings import ObjectLayout
 
 Shape = Literal["cylinder", "box", "sphere"]
@@ -228,27 +228,9 @@ def _create_solid(client: int, spec: ObjectSpec) -> int:
 
 
 def _create_second_bowl(client: int, spec: ObjectSpec) -> int:
-    vertices, indices = bowl_mesh()
-    scaled = (np.asarray(vertices) * SECOND_BOWL_SCALE).tolist()
-    collision = pb.createCollisionShape(
-        pb.GEOM_MESH,
-        vertices=scaled,
-        indices=indices,
-        flags=pb.GEOM_FORCE_CONCAVE_TRIMESH,
-        physicsClientId=client,
-    )
-    visual = pb.createVisualShape(
-        pb.GEOM_MESH, vertices=scaled, indices=indices, rgbaColor=_YELLOW, physicsClientId=client
-    )
-    bowl = pb.createMultiBody(
-        0,
-        collision,
-        visual,
-        basePosition=[spec.xy[0], spec.xy[1], world.TABLE_TOP_Z],
-        useMaximalCoordinates=True,
-        physicsClientId=client,
-    )
-    _create_peas(client, np.array([spec.xy[0], spec.xy[1], world.TABLE_TOP_Z]))
+    base = [spec.xy[0], spec.xy[1], world.TABLE_TOP_Z]
+    bowl = create_bowl(client, position=base, scale=SECOND_BOWL_SCALE, rgba=_YELLOW)
+    _create_peas(client, np.array(base))
     return bowl
 
 

@@ -32,7 +32,7 @@ from feedd.config import load_config, parse_config
 from feedd.daemon import Daemon
 from feedd.errors import ConfigError
 from feedd.flows import State
-from tests.test_api_unit import FakeDaemon, Served, make_config
+from tests.test_api_unit import FakeDaemon, Served, make_config, served_factory  # noqa: F401
 
 JSON = {"Content-Type": "application/json"}
 EVIL = "http://evil.example"
@@ -41,22 +41,9 @@ VIEW_TOKEN = "viewer-secret-0123456789"
 
 
 @pytest_asyncio.fixture
-async def serve(tmp_path: Path) -> AsyncIterator[Callable[..., Any]]:
+async def serve(served_factory: Any) -> Any:  # noqa: F811 - the fixture imported above
     """Real uvicorn on 127.0.0.1:0 in front of the small fake daemon of test_api_unit."""
-    started: list[tuple[FakeDaemon, ApiServer]] = []
-
-    async def start(**api: Any) -> Served:
-        data_dir = tmp_path / f"data{len(started)}"
-        daemon = FakeDaemon(make_config(data_dir, **api), data_dir)
-        server = ApiServer(create_app(daemon), "127.0.0.1", 0)
-        await server.start()
-        started.append((daemon, server))
-        return Served(daemon, server)
-
-    yield start
-    for daemon, server in started:
-        await server.stop()
-        daemon.store.close()
+    return served_factory
 
 
 def nothing_moved(served: Served) -> None:

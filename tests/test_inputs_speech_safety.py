@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from feedd.commands import Command, CommandKind, CommandResult
+from feedd.commands import CommandKind
 from feedd.events import Event, EventBus, EventKind
 from feedd.inputs.audio import RATE_HZ
 from feedd.inputs.intents import MOTION_KINDS
@@ -21,6 +21,7 @@ from feedd.inputs.recognizer import Recognition, pocketsphinx_missing
 from feedd.inputs.settings import SpeechConfig
 from feedd.inputs.speech import SpeechInput
 from feedd.inputs.speech_samples import FIT_VOICES, espeak_missing, synthesize, with_noise
+from tests.test_inputs_speech import Clock, RecordingRouter
 
 needs_audio = pytest.mark.skipif(
     pocketsphinx_missing() is not None or espeak_missing() is not None,
@@ -35,23 +36,6 @@ SCENE: tuple[dict[str, Any], ...] = (
     {"name": "bottle", "colour": "green", "position": [0.45, -0.20, 0.02]},
 )
 VOICES = [v for v in FIT_VOICES if v.name in ("en-us", "en-gb")]
-
-
-class Clock:
-    def __init__(self) -> None:
-        self.t = 100.0
-
-    def __call__(self) -> float:
-        return self.t
-
-
-class RecordingRouter:
-    def __init__(self) -> None:
-        self.commands: list[Command] = []
-
-    async def submit(self, command: Command) -> CommandResult:
-        self.commands.append(command)
-        return CommandResult(command, True, "idle", "busy")
 
 
 def make(**config: Any) -> tuple[SpeechInput, RecordingRouter, Clock, list[Event]]:
