@@ -46,6 +46,7 @@ from api.metrics import FeeddMetrics
 from api.routes.inputs import MAX_WAV_BYTES
 from feedd.config import ApiConfig
 from feedd.errors import ConfigError
+from feedd.inputs.health import RateLimitedLog
 
 log = logging.getLogger(__name__)
 
@@ -224,7 +225,7 @@ class EdgeGuard:
         self.rules = rules
         self.access = access
         self.metrics = metrics
-        self._logged: dict[str, float] = {}
+        self._refusal_log = RateLimitedLog(log, time.monotonic, LOG_EVERY_S)
 
     async def __call__(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
         kind = scope["type"]
@@ -330,16 +331,15 @@ class EdgeGuard:
 
     async def _refuse(self, scope: dict[str, Any], receive: Any, send: Any, err: ApiError) -> None:
         self.metrics.api_refusals.labels(err.code).inc()
-        now = time.monotonic()
-        if now - self._logged.get(err.code, -LOG_EVERY_S) >= LOG_EVERY_S:
-            self._logged[err.code] = now
-            client = scope.get("client")
-            log.warning(
-                "refused %s %s from %s: %s (%s); further %s refusals are counted in "
-                "feedd_api_refusals_total, logged at most every %.0f s",
-                scope.get("method", "WS"), scope.get("path"), client[0] if client else "?",
-                err.code, err.message, err.code, LOG_EVERY_S,
-            )  # fmt: skip
+        client = scope.get("client")
+        self._refusal_log.log(
+            logging.WARNING,
+            err.code,
+            "refused %s %s from %s: %s (%s); further %s refusals are counted in "
+            "feedd_api_refusals_total, logged at most every %.0f s",
+            scope.get("method", "WS"), scope.get("path"), client[0] if client else "?",
+            err.code, err.message, err.code, LOG_EVERY_S,
+        )  # fmt: skip
         if scope["type"] == "websocket":
             await _refuse_websocket(receive, send, err)
             return
