@@ -1,6 +1,8 @@
 """The ``feedd`` command: the composition root (the one place that knows feedd, the API and drivers).
 
 feedd demo --bites 10 --food rice --seed 1 [--realtime] [--json]   a whole simulated meal, headless
+feedd demo --flow drink --runs 3 --seed 1 --json                    drinks (sips, ml, spilled ml)
+feedd demo --flow give --say "give me the red jar on the left" --json   a hand-over
 feedd run [--config FILE] [--host H] [--port P]                    the daemon (sim in real time)
 feedd check-config FILE                                            validate a config file
 """
@@ -229,6 +231,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     }
     if args.autonomy:
         overrides["meal"] = {"autonomy": args.autonomy}
+    if args.flow != "feed":
+        return _flow_demo(args, overrides)
     config = _config_from_args(args, overrides)
     summary = asyncio.run(run_demo(config, args.bites))
     if args.json:
@@ -236,6 +240,19 @@ def cmd_demo(args: argparse.Namespace) -> int:
     else:
         _print_summary(summary)
     return 0 if summary["bites_taken"] == summary["bites"] else 1
+
+
+def _flow_demo(args: argparse.Namespace, overrides: dict[str, Any]) -> int:
+    import importlib
+
+    demo = importlib.import_module(f"feedd.demos.{args.flow}")
+    config = _config_from_args(args, overrides)
+    summary = asyncio.run(demo.run(config, args))
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        demo.print_summary(summary)
+    return 0 if demo.succeeded(summary) else 1
 
 
 # ---------------------------------------------------------------------------- run
@@ -295,7 +312,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--log-level", default=os.environ.get("FEEDD_LOG_LEVEL", "WARNING"))
     sub = parser.add_subparsers(dest="command", required=True)
 
-    demo = sub.add_parser("demo", help="run a whole simulated meal headless and print a summary")
+    demo = sub.add_parser("demo", help="run a whole simulated meal (or drink, or hand-over) headless")
+    demo.add_argument("--flow", choices=["feed", "drink", "give"], default="feed")
+    demo.add_argument("--runs", type=int, default=1, help="drink: how many drinks, one after the other")
+    demo.add_argument("--say", default=None, help='give: the words, e.g. "give me the red jar on the left"')
     demo.add_argument("--bites", type=int, default=3)
     demo.add_argument("--food", choices=["rice", "peanuts"], default="rice")
     demo.add_argument("--seed", type=int, default=1)

@@ -59,6 +59,12 @@ class Autonomy(StrEnum):
     AUTO = "auto"  # auto-continue timers
 
 
+class SpoonTilt(StrEnum):
+    NONE = "none"  # the spoon stays level at the mouth
+    AFTER = "after"  # tilts after spoon_tilt_after_s at the mouth without a bite
+    ON_GO = "on_go"  # tilts when the person says go at the mouth (a second go takes the spoon back)
+
+
 class ScoopPolicy(StrEnum):
     RANDOM = "random"  # uniform in the scoop rectangle (the feeding paper: more food per bite)
     FIXED = "fixed"
@@ -150,6 +156,26 @@ class MealSettings(Strict):
     )
     bite_timeout_s: float = Field(
         20.0, ge=2.0, le=300.0, description="Seconds at the mouth without a bite before the spoon goes back."
+    )
+    spoon_tilt: SpoonTilt = Field(
+        SpoonTilt.NONE,
+        description="Tilt the spoon about its tip at the mouth, for people who cannot take food off a level "
+        "spoon: none, after (spoon_tilt_after_s at the mouth) or on_go.",
+    )
+    spoon_tilt_after_s: float = Field(
+        4.0, ge=0.5, le=60.0, description="Seconds at the mouth before the spoon tilts (spoon_tilt = after)."
+    )
+    spoon_tilt_deg: float = Field(
+        25.0, ge=5.0, le=45.0, description="How far the spoon tilts about its tip, degrees (slowly)."
+    )
+    drink_tilt_step_deg: float = Field(
+        10.0, ge=2.0, le=30.0, description="How far one go tilts the cup at the lips, degrees."
+    )
+    drink_tilt_max_deg: float = Field(
+        70.0,
+        ge=10.0,
+        le=110.0,
+        description="The cup never tilts past this, degrees from upright (a go at the maximum is refused).",
     )
 
     @model_validator(mode="after")
@@ -360,6 +386,30 @@ class ApiConfig(Strict):
         return self
 
 
+class DrinkConfig(Strict):
+    """The drink flow's geometry (the drinking paper)."""
+
+    standoff_m: float = Field(
+        0.20, ge=0.10, le=0.35, description="The cup waits this far in front of the mouth before the lips, m."
+    )
+    waypoint_spacing_m: float = Field(
+        0.02, ge=0.005, le=0.05, description="Upright-carry waypoints every this far, m (the paper: 2 cm)."
+    )
+    tilt_speed_dps: float = Field(
+        8.0, ge=1.0, le=30.0, description="How fast the cup tilts on its orbit about the rim, degrees/s."
+    )
+
+
+class GiveConfig(Strict):
+    """The give flow's hand-over (the speech paper: 300 mm down, then forward to 250 mm from the body)."""
+
+    handover_down_m: float = Field(0.30, ge=0.0, le=0.5, description="Down from the lift pose, m.")
+    handover_from_body_m: float = Field(
+        0.25, ge=0.15, le=0.5, description="The object is held this far in front of the body, m."
+    )
+    lift_m: float = Field(0.12, ge=0.03, le=0.3, description="Lift above the table after the grasp, m.")
+
+
 class Config(Strict):
     driver: DriverConfig = DriverConfig()
     control: ControlConfig = ControlConfig()
@@ -370,6 +420,8 @@ class Config(Strict):
     store: StoreConfig = StoreConfig()
     api: ApiConfig = ApiConfig()
     inputs: InputsConfig = InputsConfig()
+    drink: DrinkConfig = DrinkConfig()
+    give: GiveConfig = GiveConfig()
 
     @property
     def data_dir(self) -> Path:

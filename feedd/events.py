@@ -28,6 +28,9 @@ class EventKind(StrEnum):
     SCOOP = "scoop"  # a scoop finished (with its check)
     BITE = "bite"  # a bite was taken (or timed out)
     MEAL = "meal"  # a meal started or ended
+    SIP = "sip"  # a sip: tilt, millilitres (the sim's truth: drunk and spilled)
+    HANDOVER = "handover"  # an object handed over (or not), with its source command
+    TOOL = "tool"  # the gripper took or put down a tool (spoon, cup, object)
     FAULT = "fault"
     SETTINGS = "settings"
     INPUT = "input"  # an input adapter's health or a refused packet

@@ -13,7 +13,7 @@ Units are SI, poses are in the robot base frame, quaternions are (x, y, z, w).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Protocol, runtime_checkable
@@ -46,9 +46,10 @@ class JointLimits:
 class KinematicModel(Protocol):
     """Pure kinematics of the arm with its tool: thread-safe, no I/O, callable anywhere.
 
-    The tool point is the centre of the spoon bowl (or the grasp point of the gripper when no spoon
-    is mounted); its frame has z along the spoon's up normal and x along the spoon handle, pointing
-    away from the hand. "Level" means tool z parallel to base z.
+    The model's tool frame is the spoon frame: the centre of the spoon bowl as the spoon sits in its
+    grasp, z along the spoon's up normal and x along the spoon handle, pointing away from the hand.
+    "Level" means tool z parallel to base z. The other tools' points (``DriverInfo.tools``) are fixed
+    offsets from it; ``feedd.motion.tools.with_tool`` gives the model of any of them.
     """
 
     @property
@@ -77,6 +78,40 @@ class Health(StrEnum):
 class HealthReport:
     status: Health
     detail: str = ""
+
+
+class ToolName(StrEnum):
+    """The working points a driver declares (``DriverInfo.tools``)."""
+
+    SPOON = "spoon"  # centre of the spoon bowl, spoon held in its grasp (the kinematic model's frame)
+    GRASP = "grasp"  # between the fingertips, where an object or a cup is held
+    CUP_RIM = "cup_rim"  # the near point of the rim of the cup in its grasp: the tilt pivot at the lips
+
+
+@dataclass(frozen=True)
+class ToolFrame:
+    """A tool's working point, fixed to the hand: ``offset`` is its 4x4 pose in the kinematic model's
+    tool frame (the spoon frame). Its z is up when the tool is carried upright."""
+
+    name: ToolName
+    offset: FloatArray
+
+
+class GripResult(StrEnum):
+    HOLDING = "holding"  # the fingers stopped on something
+    EMPTY = "empty"  # the fingers closed on nothing, or are open
+    FAILED = "failed"  # the gripper did not finish (halted, a fault, a timeout)
+
+
+@dataclass(frozen=True)
+class GripperState:
+    """What the gripper reports: its result, the finger opening (m) and, when the driver can tell, the
+    tool it holds (a spoon or cup in a known grasp: a driver's tool-changer pins; None otherwise)."""
+
+    result: GripResult
+    width: float
+    holding: ToolName | None = None
+    stamp: float = 0.0
 
 
 @runtime_checkable
@@ -122,8 +157,17 @@ class Arm(Protocol):
         never raises while halted."""
         ...
 
-    async def set_gripper(self, width: float) -> None:
-        """Open the gripper to ``width`` metres (0 closes it)."""
+    async def grasp(self, width: float = 0.0, force: float = 20.0) -> GripperState:
+        """Close the fingers toward ``width`` (m) with at most ``force`` (N) and report the result when
+        they stop: HOLDING when something stopped them, EMPTY when they closed on nothing."""
+        ...
+
+    async def release(self, width: float = 0.08) -> GripperState:
+        """Open the fingers to ``width`` (m); whatever they held is let go. Reports EMPTY when open."""
+        ...
+
+    def gripper(self) -> GripperState:
+        """The gripper's latest state. Non-blocking."""
         ...
 
     def health(self) -> HealthReport: ...
@@ -213,23 +257,46 @@ class GroundTruth(Protocol):
     def grams_eaten(self) -> float: ...
 
 
+@dataclass(frozen=True)
+class DriverInfo:
+    """What a driver says about its robot and table, typed (was an untyped ``extras`` dict).
+
+    ``tools``: the working points it knows (the spoon's is the kinematic model's frame). ``food``: the
+    food in the bowl when the driver knows it (a simulator), else None and the config says. ``spoon_holder``
+    the tool frame's pose (4x4, base frame) where the spoon is put down and picked up, None when the
+    spoon is fixed to the hand. ``simulated``: a simulator (its ground truth is for evaluation only).
+    """
+
+    tools: Mapping[ToolName, ToolFrame] = field(default_factory=dict)
+    food: str | None = None
+    spoon_holder: FloatArray | None = None
+    simulated: bool = False
+
+
+async def _nothing_to_close() -> None:
+    return None
+
+
 @dataclass
 class Driver:
-    """A connected robot: what a driver factory returns."""
+    """A connected robot: what a driver factory returns.
+
+    ``sim`` is the simulator's own handle (tests, evaluation and fault drills reach the world through
+    it); None for hardware. ``closer`` releases what the driver holds (threads, sockets, the process).
+    """
 
     name: str
     arm: Arm
     cameras: Mapping[str, Camera]
     clock: Clock
     truth: GroundTruth | None = None
-    extras: dict[str, object] = field(default_factory=dict)
+    info: DriverInfo = field(default_factory=DriverInfo)
+    sim: object | None = None
+    closer: Callable[[], Awaitable[None]] = _nothing_to_close
 
     async def close(self) -> None:
-        closer = self.extras.get("close")
-        if callable(closer):
-            result = closer()
-            if hasattr(result, "__await__"):
-                await result
+        """Stop the driver: the arm is halted first by the runtime; this frees the driver's resources."""
+        await self.closer()
 
 
 class DriverError(FeeddError):

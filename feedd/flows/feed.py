@@ -280,7 +280,7 @@ class FeedFlow(Flow):
 
     @property
     def config_food(self) -> str:
-        return str(self.ctx.driver_extras.get("food", "rice"))
+        return self.ctx.driver_info.food or "rice"
 
     def prepare(self, command: Command) -> CommandKind | Outcome | None:
         kind = command.kind

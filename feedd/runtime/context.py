@@ -18,7 +18,7 @@ import numpy as np
 
 from feedd.commands import Command, CommandKind
 from feedd.config import Config, MealSettings
-from feedd.drivers.protocol import FloatArray, Frame, GroundTruth, KinematicModel
+from feedd.drivers.protocol import DriverInfo, FloatArray, Frame, GroundTruth, KinematicModel
 from feedd.errors import SafetyFault
 from feedd.events import EventKind
 from feedd.motion.limits import SpeedProfile
@@ -129,8 +129,8 @@ class FlowContext:
         return self._rt.supervisor.auto_pending
 
     @property
-    def driver_extras(self) -> Mapping[str, Any]:
-        return self._rt.driver.extras
+    def driver_info(self) -> DriverInfo:
+        return self._rt.driver.info
 
     @property
     def ground_truth(self) -> GroundTruth | None:
