@@ -23,7 +23,7 @@ from api.daemon_surface import ServedDaemon
 from api.edge import EdgeGuard, EdgeRules, document_edge
 from api.errors import install_error_handlers
 from api.metrics import FeeddMetrics
-from api.routes import cameras, commands, inputs, meals, metrics, settings, status
+from api.routes import calibration, cameras, commands, inputs, meals, metrics, results, settings, status
 from api.settings import SettingsService
 from api.ws import websocket_endpoint
 
@@ -77,9 +77,7 @@ def create_app(daemon: ServedDaemon) -> FastAPI:
         # Building the OpenAPI schema takes about 0.1 s of pure Python; done on the first /openapi.json
         # (the dashboard's settings form asks for it) it stalled the control loop past the watchdog.
         await asyncio.to_thread(_app.openapi)
-        profile = await ctx.settings.apply_active_at_start()
-        if profile:
-            log.info("settings of profile %r in force", profile)
+        ctx.settings.adopt_daemon_profile()
         try:
             yield
         finally:
@@ -126,7 +124,7 @@ def create_app(daemon: ServedDaemon) -> FastAPI:
     )
     _document_edge(app)
 
-    for module in (status, commands, settings, meals, cameras, inputs):
+    for module in (status, commands, settings, meals, results, cameras, calibration, inputs):
         app.include_router(module.router, prefix=API_PREFIX)
     app.include_router(metrics.router)
     app.add_api_websocket_route(f"{API_PREFIX}/ws", websocket_endpoint)

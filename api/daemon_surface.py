@@ -10,15 +10,10 @@ from feedd.commands import Command, CommandResult
 from feedd.config import Config, MealSettings
 from feedd.drivers.protocol import Camera
 from feedd.events import EventBus
+from feedd.flows import CameraOverlays
 from feedd.inputs import SpeechInput, SwitchInput
 from feedd.store import MealLog
 from feedd.vision.mouth_finder import MouthEstimate
-from feedd.vision.spoon import SpoonCalibration, SpoonCheck
-
-
-class ServedMeal(Protocol):
-    @property
-    def last_check(self) -> SpoonCheck | None: ...
 
 
 class ServedController(Protocol):
@@ -36,11 +31,7 @@ class ServedController(Protocol):
 
     def mouth_estimate(self) -> tuple[MouthEstimate | None, float]: ...
 
-    @property
-    def spoon_cal(self) -> SpoonCalibration | None: ...
-
-    @property
-    def meal(self) -> ServedMeal | None: ...
+    def camera_overlays(self) -> CameraOverlays: ...
 
 
 class ServedDriver(Protocol):
@@ -67,6 +58,15 @@ class ServedDaemon(Protocol):
     async def submit(self, command: Command) -> CommandResult: ...
 
     def status(self) -> dict[str, Any]: ...
+
+    async def calibrate_camera(self) -> dict[str, Any]:
+        """Run the workspace camera's calibration; raises FeeddError (code not_available) without one."""
+        ...
+
+    @property
+    def active_profile(self) -> str | None:
+        """The profile whose settings the daemon put in force at start (None: the config's)."""
+        ...
 
     @property
     def speech(self) -> SpeechInput | None: ...

@@ -84,6 +84,16 @@ class StatusOut(Open):
     fault: str | None = None
     clock: float = Field(description="The daemon's clock, s.")
     meal: MealNow | None = None
+    flow: str | None = Field(None, description="The flow that runs now: feed, drink, give.")
+    drink: dict[str, Any] | None = Field(
+        None, description="The drink flow's part: sub_task, tilt_deg, tilt_max_deg, sips, cup."
+    )
+    give: dict[str, Any] | None = Field(None, description="The give flow's part: object, stage, handed_over.")
+    objects: list[dict[str, Any]] | None = Field(
+        None,
+        description="The object table: name, kind, colours, position, side, age_s, bbox_px [x, y, w, h] "
+        "in the workspace camera image.",
+    )
     mouth: MouthNow | None = Field(None, description="The last mouth estimate and its age.")
     mouth_age_s: float | None = Field(None, description="Age of the last mouth estimate, s (null: none yet).")
     health: HealthOut
@@ -140,6 +150,27 @@ class ScoopOut(Open):
     enough: bool | None = None
 
 
+class ResultOut(Open):
+    """A flow's result of any kind, as the meal log stored it: these fields, and the event's own fields
+    (a sip: ml, spilled_ml, tilt_deg, ...; a hand-over: object, handed_over, ...)."""
+
+    kind: str = Field(description="The result kind: sip, handover, tool, scoop, bite, ...")
+    meal_id: str | None = Field(None, description="The meal it happened in (null: none was open).")
+    run_id: str | None = Field(None, description="The flow's run (the meal id when the flow gives none).")
+    source: str | None = Field(None, description="Where its command came from: speech, http, ...")
+    command_id: int | str | None = Field(None, description="The id of that command (see GET /commands).")
+    stamp: float | None = Field(None, description="The daemon's clock, s.")
+    wall_time: float = Field(description="Wall-clock seconds since the epoch.")
+
+
+class ResultsPage(Closed):
+    kind: str
+    items: list[ResultOut]
+    limit: int
+    offset: int
+    next_offset: int | None
+
+
 class MealSummaryOut(Open):
     id: str
     status: str = Field(description="open, ended or interrupted.")
@@ -160,6 +191,9 @@ class MealSummaryOut(Open):
 class MealOut(MealSummaryOut):
     bites: list[BiteOut]
     scoops: list[ScoopOut]
+    sips: list[ResultOut] = Field(default_factory=list, description="Sips in this meal (drink flow).")
+    handovers: list[ResultOut] = Field(default_factory=list, description="Hand-overs in this meal.")
+    tools: list[ResultOut] = Field(default_factory=list, description="Tool changes in this meal.")
 
 
 class Page(Closed):
@@ -195,6 +229,10 @@ class CommandRecordOut(Open):
 
 class CommandsPage(Page):
     items: list[CommandRecordOut]
+
+
+class CalibrationOut(Open):
+    """The camera-to-robot calibration's outcome (fields from the calibration: residuals, error, ...)."""
 
 
 class FaultOut(Open):

@@ -17,7 +17,6 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
 
 from api.errors import ApiError, validation_details
 from feedd.config import MealSettings
-from feedd.errors import FeeddError
 from feedd.store import Profile
 
 if TYPE_CHECKING:
@@ -149,21 +148,11 @@ class SettingsService:
             if self.active == name:
                 self.active = None  # the settings in force stay; no profile records them any more
 
-    async def apply_active_at_start(self) -> str | None:
-        """Put the active profile's settings in force when the API starts (the daemon starts idle)."""
-        profile = await asyncio.to_thread(self._daemon.store.active_profile)
-        self.active = None if profile is None else profile.name
-        if profile is None:
-            return None
-        try:
-            self._apply(self._stored(profile))
-        except (ApiError, FeeddError) as err:
-            # A stale profile must not keep the robot from starting: the config's settings stay.
-            log.warning("the active profile %r is not applied: %s", profile.name, err.message)
-            await asyncio.to_thread(self._daemon.store.set_active_profile, None)
-            self.active = None
-            return None
-        return profile.name
+    def adopt_daemon_profile(self) -> str | None:
+        """The profile the daemon put in force at its start (feedd.daemon.apply_active_profile): the
+        daemon applies it, so ``feedd demo`` and a daemon without the API honour it too."""
+        self.active = self._daemon.active_profile
+        return self.active
 
     @staticmethod
     def _stored(profile: Profile) -> MealSettings:

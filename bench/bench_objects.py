@@ -35,6 +35,7 @@ CALIBRATION_POINTS = ("bottle", "thermometer", "bowl of peas")  # well spread ov
 async def _shoot(layout: str, seed: int) -> tuple[Frame, tuple[ObjectTruth, ...], float]:
     settings = {
         "objects": layout,
+        "cup": False,  # the drinking cup is not one of these objects (its pour is mid-air at 0.3 s)
         "grain_count": 40,
         "scene_camera": {"rate_hz": 0},
         "spoon_camera": {"rate_hz": 0},

@@ -19,8 +19,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from feedd.drivers.protocol import DriverOptions
-from sim.driver import create_driver
-from sim.engine import SimEngine
+from sim.driver import create_driver, sim_handle
 from sim.record_scoop_demo import bowl_scoop_point
 from sim.scene import StepCost
 from sim.scoop_demo import load_demo, replay_demo
@@ -45,8 +44,7 @@ async def _loop_stalls(stop: asyncio.Event, gaps: list[float]) -> None:
 
 async def main() -> None:
     driver = await create_driver(DriverOptions(seed=0))
-    engine = driver.extras["engine"]
-    assert isinstance(engine, SimEngine)
+    engine = sim_handle(driver).engine
     await driver.arm.enable()
     cost = StepCost()
     await engine.run(lambda sim: setattr(sim, "cost", cost))

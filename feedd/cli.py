@@ -5,6 +5,8 @@ feedd demo --flow drink --runs 3 --seed 1 --json                    drinks (sips
 feedd demo --flow give --say "give me the red jar on the left" --json   a hand-over
 feedd run [--config FILE] [--host H] [--port P]                    the daemon (sim in real time)
 feedd check-config FILE                                            validate a config file
+feedd drivers                                                      the installed drivers
+feedd check-driver NAME [--config FILE]                            the conformance suite against NAME
 """
 
 from __future__ import annotations
@@ -307,6 +309,53 @@ def cmd_check_config(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_drivers(_args: argparse.Namespace) -> int:
+    from importlib.metadata import entry_points
+
+    from feedd.drivers.registry import GROUP
+
+    for entry in sorted(entry_points(group=GROUP), key=lambda e: e.name):
+        dist = entry.dist.name if entry.dist is not None else "?"
+        print(f"{entry.name:12s} {entry.value}  ({dist})")
+    return 0
+
+
+async def _check_driver(config: Config) -> list[tuple[str, str]]:
+    """Each conformance check against the configured driver: (name, "ok" or the failure)."""
+    from feedd.drivers.conformance import CHECKS
+    from feedd.drivers.protocol import DriverOptions
+    from feedd.drivers.registry import load_driver_factory
+
+    factory = load_driver_factory(config.driver.name)
+    options = DriverOptions(realtime=False, seed=config.driver.seed, settings=config.driver.settings)
+    driver = await factory(options)
+    results: list[tuple[str, str]] = []
+    try:
+        for check in CHECKS:
+            try:
+                await check(driver)
+                results.append((check.__name__, "ok"))
+            except Exception as err:  # every check runs, so the author sees all that fail
+                results.append((check.__name__, f"FAILED: {err}"))
+                try:
+                    await driver.arm.enable()  # the next check starts from an enabled arm
+                except Exception as again:
+                    results.append(("enable after a failure", f"FAILED: {again}"))
+                    break
+    finally:
+        driver.arm.halt()
+        await driver.close()
+    return results
+
+
+def cmd_check_driver(args: argparse.Namespace) -> int:
+    config = _config_from_args(args, {"driver": {"name": args.name}})
+    results = asyncio.run(_check_driver(config))
+    for name, result in results:
+        print(f"{name:24s} {result}")
+    return 0 if all(result == "ok" for _, result in results) else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="feedd", description="Assistive feeding robot daemon")
     parser.add_argument("--log-level", default=os.environ.get("FEEDD_LOG_LEVEL", "WARNING"))
@@ -338,6 +387,14 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("file")
     check.add_argument("--env", action="store_true", help="apply the FEEDD_* variables as run does")
     check.set_defaults(func=cmd_check_config)
+
+    drivers = sub.add_parser("drivers", help="list the installed drivers (entry points feedd.drivers)")
+    drivers.set_defaults(func=cmd_drivers)
+
+    check_driver = sub.add_parser("check-driver", help="run the driver conformance suite against a driver")
+    check_driver.add_argument("name")
+    check_driver.add_argument("--config", default=None, help="its [driver.settings] (e.g. a robot's host)")
+    check_driver.set_defaults(func=cmd_check_driver)
     return parser
 
 

@@ -94,11 +94,13 @@ class ControlConfig(Strict):
         6, ge=1, le=1000, description="Publish motion progress every N ticks (telemetry, 10 Hz at 60 Hz)."
     )
     watchdog_s: float = Field(
-        0.1,
+        0.25,
         gt=0.0,
         le=1.0,
         description="s. The driver halts the arm when no joint command or heartbeat came this long "
-        "(a frozen daemon must not leave a moving arm; ADA aborts after 0.5 s of silence).",
+        "(a frozen daemon must not leave a moving arm; ADA aborts after 0.5 s of silence). 0.1 s tripped "
+        "on a loaded 2-core machine with the sim in the daemon's process (table segmentation, the drink's "
+        "particles); 0.25 s is 1.5 cm of travel at the near-face speed.",
     )
 
 

@@ -1,20 +1,26 @@
 """The daemon: driver, event bus, meal log, controller and inputs, started and stopped in order.
 
-Start: driver (connect, settle), bus, store, controller (enable, ticker), inputs. Stop is the reverse:
+Start: driver (connect, settle), bus, store, controller (the active profile's settings put in force,
+then enable and ticker), inputs. Every way of running feedd (``feedd run``, ``feedd demo``, the tests)
+goes through here, so the active profile holds for all of them, with or without the API. Stop is the reverse:
 inputs first (no new commands), then the controller (halt the arm), the driver, and the store last
 so that the final events are on disk.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 from pathlib import Path
 from typing import Any, Protocol
 
+from pydantic import ValidationError
+
 from feedd.commands import Command, CommandResult
-from feedd.config import Config
+from feedd.config import Config, MealSettings
 from feedd.drivers.protocol import Driver, DriverOptions
 from feedd.drivers.registry import load_driver_factory
+from feedd.errors import FeeddError
 from feedd.events import EventBus
 from feedd.flows import MealController
 from feedd.flows.feed import TruthProbe
@@ -32,6 +38,32 @@ class Input(Protocol):
     def health(self) -> dict[str, Any]: ...
 
 
+class SettingsTarget(Protocol):
+    def update_settings(self, changes: dict[str, Any]) -> MealSettings: ...
+
+
+def apply_active_profile(store: MealLog, target: SettingsTarget) -> str | None:
+    """Put the active profile's settings in force (before the robot moves); returns its name.
+
+    A profile this version refuses (a setting renamed or out of bounds since it was saved) must not keep
+    the robot from starting: it is logged and no longer active, and the config's settings stay."""
+    profile = store.active_profile()
+    if profile is None:
+        return None
+    try:
+        settings = MealSettings.model_validate_json(json.dumps(profile.settings))
+        target.update_settings(settings.model_dump(mode="json"))
+    except (ValidationError, FeeddError) as err:
+        why = err.message if isinstance(err, FeeddError) else str(err).splitlines()[0]
+        log.warning(
+            "the active profile %r is not applied (%s); the config's settings stay", profile.name, why
+        )
+        store.set_active_profile(None)
+        return None
+    log.info("settings of profile %r in force", profile.name)
+    return profile.name
+
+
 class Daemon:
     def __init__(self, config: Config, *, data_dir: Path | None = None) -> None:
         self.config = config
@@ -42,6 +74,12 @@ class Daemon:
         self._controller: MealController | None = None
         self.inputs: dict[str, Input] = {}
         self.input_errors: dict[str, str] = {}
+        self._active_profile: str | None = None
+
+    @property
+    def active_profile(self) -> str | None:
+        """The profile whose settings were put in force at start (the API tracks changes after)."""
+        return self._active_profile
 
     @property
     def driver(self) -> Driver:
@@ -87,6 +125,7 @@ class Daemon:
             probe=probe,
             resumable=self._store.resumable_meal(),  # the meal a crash cut short, offered for resuming
         )
+        self._active_profile = apply_active_profile(self._store, self._controller)
         await self._controller.start(arm_watchdog=False)
         await self._start_inputs()
         self._controller.arm_watchdog()  # nothing could ask for motion before the inputs were up
@@ -123,6 +162,12 @@ class Daemon:
                 self.input_errors[name] = str(err)
                 continue
             self.inputs[name] = adapter
+
+    async def calibrate_camera(self) -> dict[str, Any]:
+        """The workspace camera's three-point calibration (feedd.flows.give): the arm moves."""
+        from feedd.flows.give import calibrate_workspace_camera
+
+        return await calibrate_workspace_camera(self.controller)
 
     def status(self) -> dict[str, Any]:
         """The controller's status with the health of each input."""

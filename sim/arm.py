@@ -1,8 +1,9 @@
 """The simulated Panda: its joint control in the physics thread, and the Arm the controller sees.
 
 ``ArmSlots`` is the only thing the two sides share: the controller writes a joint target and a
-gripper width and reads the latest joint state; the physics thread does the opposite, each
-substep. ``halt`` needs no lock (two attribute writes) so it is safe from any thread.
+gripper command and reads the latest joint and gripper state; the physics thread does the opposite,
+each substep. ``halt`` needs no lock (two attribute writes) so it is safe from any thread. The grasp
+model (what closing the fingers on a body does) is sim/tools.py's ``Grasp``.
 
 ``CommandWatchdog`` is the driver's own guard against a silent controller: a thread of its own that
 halts the arm when no command or heartbeat came for the timeout, in wall time (see the protocol).
@@ -15,7 +16,8 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import Literal
 
 import numpy as np
 import pybullet as pb
@@ -24,13 +26,26 @@ from feedd.drivers.protocol import (
     DriverError,
     DriverHalted,
     FloatArray,
+    GripperState,
+    GripResult,
     Health,
     HealthReport,
     JointState,
     KinematicModel,
+    ToolName,
 )
 from sim.assets import robot_urdf
 from sim.kinematics import FINGER_MAX_OPENING, FINGER_MAX_SPEED, ArmLayout, describe_arm, link_pose
+from sim.spoon import SPOON_GRIP_WIDTH
+from sim.tools import (
+    HAND_TO_TOOL,
+    Grasp,
+    KeyedTool,
+    body_pose,
+    create_spoon,
+    create_spoon_holder,
+    spoon_holder_pose,
+)
 
 # The joints run under velocity control: the setpoint's velocity plus a proportional pull toward
 # it, clipped to the joint's velocity limit. PyBullet's POSITION_CONTROL adds its correction on top
@@ -40,15 +55,23 @@ _STOPPED_SPEED = 0.01  # rad/s: below this a braking arm counts as stopped
 # Braking follows the measured joints for at most this long, then holds: under gravity the arm
 # creeps just above _STOPPED_SPEED, and a setpoint that kept following it let the spoon sag 8 mm/s.
 _MAX_BRAKE_STEPS = 12  # physics substeps, 50 ms at 240 Hz
-_FINGER_FORCE = 20.0  # N, the URDF's effort limit
-_GRIPPER_TIMEOUT = 2.0  # s of sim time before set_gripper returns on fingers that stopped short
+_FINGER_FORCE = 20.0  # N, the URDF's effort limit: the default grasp force and the force that opens
+_FINGER_MAX_FORCE = 70.0  # N, the Panda hand's continuous grasp force
+_GRIPPER_TIMEOUT = 2.0  # s of sim time before a grasp or release that has not finished reports FAILED
+_FINGER_STALL_S = 0.1  # fingers slower than _FINGER_STILL for this long have stopped (on something)
+_FINGER_STILL = 1e-3  # m/s
+MAX_WIDTH = 2 * FINGER_MAX_OPENING
 
 
 @dataclass
-class _GripperWaiter:
+class GripperCommand:
+    """A grasp or release from the controller, resolved by the physics thread when the fingers stop."""
+
+    kind: Literal["grasp", "release"]
+    width: float
+    force: float
     loop: asyncio.AbstractEventLoop
-    future: asyncio.Future[None]
-    deadline: float
+    future: asyncio.Future[GripperState]
 
 
 class ArmSlots:
@@ -62,9 +85,8 @@ class ArmSlots:
         # An arm that was never enabled refuses commands, like one that was halted.
         self.halted = True
         self.hold_pending = False
-        self.gripper_width = 2 * FINGER_MAX_OPENING
-        self.gripper_target = 2 * FINGER_MAX_OPENING
-        self.gripper_waiters: list[_GripperWaiter] = []
+        self.gripper_command: GripperCommand | None = None  # the next one, for the physics thread
+        self.gripper = GripperState(GripResult.EMPTY, MAX_WIDTH)  # published by the physics thread
         # Fault injection (sim/faults.py): the link to the arm is gone; every call raises this.
         self.disconnected: str | None = None
 
@@ -209,21 +231,123 @@ class ArmBody:
         self._measured = np.array(start, dtype=float)
         self._velocity = np.zeros(len(start))
         self._brake_steps = 0
+        self.grasp = Grasp(client, self.body, self.layout.hand_link, self.layout.finger_links)
+        self._finger_target = MAX_WIDTH
+        self._finger_force = _FINGER_FORCE
+        self._command: GripperCommand | None = None  # the grasp or release under way
+        self._released: int | None = None  # let go by the release under way
+        self._command_deadline = 0.0
         self._finger_stalled_since: float | None = None
-        self._apply_fingers(slots.gripper_target)
+        self._width = MAX_WIDTH
+        self._gripper = GripperState(GripResult.EMPTY, MAX_WIDTH)
+        self._now = 0.0
+        self._apply_fingers()
+        # The spoon is a body of its own in the fingers; its holder stands on the table for when the
+        # hand must be free (sim/tools.py).
+        self.spoon_holder = create_spoon_holder(client)
+        self.spoon = create_spoon(client, self.tool_pose())
+        self.grasp.register(
+            self.spoon, KeyedTool(ToolName.SPOON, HAND_TO_TOOL, spoon_holder_pose(), arm_passes_through=True)
+        )
+        self.hold_at_start(self.spoon, SPOON_GRIP_WIDTH)
 
-    def _apply_fingers(self, width: float) -> None:
-        opening = min(max(width / 2.0, 0.0), FINGER_MAX_OPENING)
+    def hold_at_start(self, body: int, width: float) -> None:
+        """Start with ``body`` (a keyed tool) in the closed fingers, as if grasped before the world began."""
+        for joint in self.layout.finger_joints:
+            pb.resetJointState(self.body, joint, width / 2.0, physicsClientId=self._client)
+        tool = self.grasp.place_in_hand(body)
+        self._finger_target, self._finger_force, self._width = width, _FINGER_FORCE, width
+        self._publish_gripper(GripperState(GripResult.HOLDING, width, tool, self._now))
+        self._apply_fingers()
+
+    def _apply_fingers(self) -> None:
+        opening = min(max(self._finger_target / 2.0, 0.0), FINGER_MAX_OPENING)
         for joint in self.layout.finger_joints:
             pb.setJointMotorControl2(
                 self.body,
                 joint,
                 pb.POSITION_CONTROL,
                 targetPosition=opening,
-                force=_FINGER_FORCE,
+                force=self._finger_force,
                 maxVelocity=FINGER_MAX_SPEED,
                 physicsClientId=self._client,
             )
+
+    def _publish_gripper(self, state: GripperState) -> None:
+        self._gripper = state
+        with self.slots.lock:
+            self.slots.gripper = state
+
+    def _finish(self, result: GripResult, holding: ToolName | None) -> None:
+        command, self._command = self._command, None
+        if self._released is not None:
+            self.grasp.restore_fingers(self._released)
+            self._released = None
+        state = GripperState(result, self._width, holding, self._now)
+        if result is not GripResult.FAILED:
+            self._publish_gripper(state)
+        if command is not None:
+            command.loop.call_soon_threadsafe(_resolve, command.future, state)
+
+    def _start(self, command: GripperCommand) -> None:
+        if self._command is not None:
+            self._finish(GripResult.FAILED, self._gripper.holding)  # superseded by a newer command
+        if command.kind == "release":
+            self._released = self.grasp.detach()
+            self._publish_gripper(GripperState(GripResult.EMPTY, self._width, None, self._now))
+        elif self.grasp.held is not None:  # a grasp while holding: the fingers stay on what they hold
+            self._command = command
+            self._finish_grasp(self.grasp.held)
+            return
+        self._command = command
+        self._command_deadline = self._now + _GRIPPER_TIMEOUT
+        self._finger_target, self._finger_force = command.width, command.force
+        self._finger_stalled_since = None
+
+    def _finish_grasp(self, body: int) -> None:
+        self._finger_target = self._width
+        self._finish(GripResult.HOLDING, self.grasp.attach(body))
+
+    def _gripper_pre_step(self, command: GripperCommand | None, halted: bool) -> None:
+        if command is not None:
+            self._start(command)
+        if halted and self._command is not None:
+            # Halted mid-motion: the fingers stop where they are; what they held, they still hold.
+            self._finger_target = self._width
+            self._finish(GripResult.FAILED, self._gripper.holding)
+        self._apply_fingers()
+
+    def _gripper_post_step(self, width: float, finger_speed: float) -> None:
+        self._width = width
+        command = self._command
+        if command is None:
+            if abs(width - self._gripper.width) > 1e-4:
+                self._publish_gripper(replace(self._gripper, width=width, stamp=self._now))
+            return
+        if finger_speed < _FINGER_STILL:
+            if self._finger_stalled_since is None:
+                self._finger_stalled_since = self._now
+        else:
+            self._finger_stalled_since = None
+        arrived = abs(width - command.width) < 1e-3
+        stalled = (
+            self._finger_stalled_since is not None
+            and self._now - self._finger_stalled_since >= _FINGER_STALL_S
+        )
+        if command.kind == "grasp":
+            # Both fingertips on one movable body: it is held, the fingers stop on it.
+            body = self.grasp.touched_by_both()
+            if body is not None:
+                self._finish_grasp(body)
+            elif arrived or stalled:
+                self._finish(GripResult.EMPTY, None)
+            elif self._now >= self._command_deadline:
+                self._finish(GripResult.FAILED, None)
+            return
+        if arrived or stalled:
+            self._finish(GripResult.EMPTY, None)
+        elif self._now >= self._command_deadline:
+            self._finish(GripResult.FAILED, self._gripper.holding)
 
     def pre_step(self, dt: float) -> None:
         slots = self.slots
@@ -234,7 +358,7 @@ class ArmBody:
                 slots.target = self._setpoint.copy()
             halted = slots.halted
             target = slots.target
-            gripper = slots.gripper_target
+            command, slots.gripper_command = slots.gripper_command, None
         limit = self.layout.limits.max_velocity
         if halted:
             # Brake: zero velocity until the arm has stopped, then hold where it stopped (pulling it
@@ -258,7 +382,7 @@ class ArmBody:
             forces=self.layout.max_effort.tolist(),
             physicsClientId=self._client,
         )
-        self._apply_fingers(gripper)
+        self._gripper_pre_step(command, halted)
 
     def post_step(self, now: float) -> None:
         states = pb.getJointStates(self.body, self._joints, physicsClientId=self._client)
@@ -271,35 +395,23 @@ class ArmBody:
         with slots.lock:
             slots.state = JointState(self._measured.copy(), self._velocity.copy(), now)
             slots.setpoint = self._setpoint.copy()
-            slots.gripper_width = width
-            gripper_target = slots.gripper_target
-            waiters = slots.gripper_waiters
-        if not waiters:
-            self._finger_stalled_since = None
-            return
-        arrived = abs(width - min(max(gripper_target, 0.0), 2 * FINGER_MAX_OPENING)) < 1e-3
-        if finger_speed < 1e-3:
-            if self._finger_stalled_since is None:
-                self._finger_stalled_since = now
-        else:
-            self._finger_stalled_since = None
-        stalled = self._finger_stalled_since is not None and now - self._finger_stalled_since > 0.1
-        with slots.lock:
-            done = [w for w in slots.gripper_waiters if arrived or stalled or now >= w.deadline]
-            slots.gripper_waiters = [w for w in slots.gripper_waiters if w not in done]
-        for waiter in done:
-            waiter.loop.call_soon_threadsafe(_resolve, waiter.future)
+        self._now = now
+        self._gripper_post_step(width, finger_speed)
 
     def tool_pose(self) -> FloatArray:
         return link_pose(self._client, self.body, self.layout.tool_link)
+
+    def spoon_pose(self) -> FloatArray:
+        """Where the spoon (its bowl's frame) really is: in the fingers, in its holder or dropped."""
+        return body_pose(self._client, self.spoon)
 
     def spoon_camera_pose(self) -> FloatArray:
         return link_pose(self._client, self.body, self.layout.spoon_camera_link)
 
 
-def _resolve(future: asyncio.Future[None]) -> None:
+def _resolve(future: asyncio.Future[GripperState], state: GripperState) -> None:
     if not future.done():
-        future.set_result(None)
+        future.set_result(state)
 
 
 class SimArm:
@@ -361,16 +473,38 @@ class SimArm:
         with self._slots.lock:
             self._slots.target = q
 
-    async def set_gripper(self, width: float) -> None:
-        """Open the fingers to ``width`` m; returns once they arrive or stop on an object (sim time)."""
-        if not math.isfinite(width):
-            raise DriverError(f"gripper width must be finite, got {width!r}")
+    async def grasp(self, width: float = 0.0, force: float = _FINGER_FORCE) -> GripperState:
+        """Close the fingers toward ``width`` with at most ``force``; the result once they stop (sim time)."""
+        return await self._gripper_command("grasp", width, force)
+
+    async def release(self, width: float = MAX_WIDTH) -> GripperState:
+        """Let go and open the fingers to ``width``; EMPTY once they are there."""
+        return await self._gripper_command("release", width, _FINGER_FORCE)
+
+    def gripper(self) -> GripperState:
+        return self._slots.gripper
+
+    async def _gripper_command(
+        self, kind: Literal["grasp", "release"], width: float, force: float
+    ) -> GripperState:
+        self._check_link()
+        if not math.isfinite(width) or not 0.0 <= width <= MAX_WIDTH:
+            raise DriverError(f"gripper width must be between 0 and {MAX_WIDTH} m, got {width!r}")
+        if not math.isfinite(force) or not 0.0 < force <= _FINGER_MAX_FORCE:
+            raise DriverError(f"grasp force must be above 0 and at most {_FINGER_MAX_FORCE} N, got {force!r}")
+        if self._slots.halted:
+            # A halted arm moves nothing, the fingers neither; what they hold, they keep.
+            return replace(self._slots.gripper, result=GripResult.FAILED, stamp=self._now())
         loop = asyncio.get_running_loop()
-        future: asyncio.Future[None] = loop.create_future()
+        future: asyncio.Future[GripperState] = loop.create_future()
         with self._slots.lock:
-            self._slots.gripper_target = min(max(width, 0.0), 2 * FINGER_MAX_OPENING)
-            self._slots.gripper_waiters.append(_GripperWaiter(loop, future, self._now() + _GRIPPER_TIMEOUT))
-        await future
+            superseded = self._slots.gripper_command
+            self._slots.gripper_command = GripperCommand(kind, width, force, loop, future)
+        if superseded is not None:  # never reached the physics thread
+            superseded.loop.call_soon_threadsafe(
+                _resolve, superseded.future, replace(self._slots.gripper, result=GripResult.FAILED)
+            )
+        return await future
 
     def set_watchdog(self, timeout_s: float | None) -> None:
         self._watchdog.set_timeout(timeout_s)
@@ -378,9 +512,6 @@ class SimArm:
     def heartbeat(self) -> None:
         self._check_link()
         self._watchdog.feed()
-
-    def gripper_width(self) -> float:
-        return self._slots.gripper_width
 
     def health(self) -> HealthReport:
         if self._slots.disconnected is not None:

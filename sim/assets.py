@@ -1,4 +1,4 @@
-"""Files the simulation generates at start-up: the arm's URDF (Panda + spoon) and the face texture.
+"""Files the simulation generates at start-up: the arm's URDF (Panda + spoon frame + camera), the face.
 
 Nothing binary is committed: the Panda comes from pybullet_data, the face from scikit-image's
 public-domain astronaut photograph. Files go to one temporary folder per process, removed at exit.
@@ -20,10 +20,7 @@ import pybullet_data
 from sim.spoon import (
     HAND_TO_TOOL_POSITION,
     HAND_TO_TOOL_ROTATION,
-    SPOON_BOXES,
     SPOON_CAMERA_EYE,
-    SPOON_MASS,
-    SPOON_RGBA,
     rotation_rpy,
     spoon_camera_rotation,
 )
@@ -48,25 +45,15 @@ def _vec(values: tuple[float, ...] | list[float]) -> str:
 
 
 def _spoon_urdf() -> str:
-    colour = _vec(SPOON_RGBA)
-    shapes = []
-    for box in SPOON_BOXES:
-        size = _vec([2 * h for h in box.half_extents])
-        origin = f'<origin xyz="{_vec(box.position)}" rpy="{_vec(box.rpy)}"/>'
-        shapes.append(
-            f'<visual>{origin}<geometry><box size="{size}"/></geometry>'
-            f'<material name="spoon_blue"><color rgba="{colour}"/></material></visual>'
-            f'<collision>{origin}<geometry><box size="{size}"/></geometry></collision>'
-        )
     tool_rpy = _vec(rotation_rpy(HAND_TO_TOOL_ROTATION))
     camera_rpy = _vec(rotation_rpy(spoon_camera_rotation()))
-    # The inertial origin is the link frame so calculateJacobian's local point (0, 0, 0), which is
-    # relative to the centre of mass, is the tool point itself.
+    # The tool frame is where the held spoon's bowl is: a frame with no shape (the spoon is a body of
+    # its own, sim/tools.py). The inertial origin is the link frame so calculateJacobian's local point
+    # (0, 0, 0), which is relative to the centre of mass, is the tool point itself.
     return f"""
   <link name="{TOOL_LINK}">
-    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="{SPOON_MASS}"/>
-      <inertia ixx="2e-5" ixy="0" ixz="0" iyy="2e-5" iyz="0" izz="2e-5"/></inertial>
-    {"".join(shapes)}
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/>
+      <inertia ixx="1e-7" ixy="0" ixz="0" iyy="1e-7" iyz="0" izz="1e-7"/></inertial>
   </link>
   <joint name="spoon_mount" type="fixed">
     <parent link="panda_hand"/><child link="{TOOL_LINK}"/>
@@ -86,9 +73,9 @@ def _spoon_urdf() -> str:
 
 
 def robot_urdf() -> Path:
-    """The Panda from pybullet_data with the spoon and its camera fixed to the hand."""
+    """The Panda from pybullet_data with the spoon's tool frame and its camera fixed to the hand."""
     with _lock:
-        path = _asset_folder() / "panda_spoon.urdf"
+        path = _asset_folder() / "panda_spoon_frame.urdf"
         if not path.exists():
             panda_dir = Path(pybullet_data.getDataPath()) / "franka_panda"
             text = (panda_dir / "panda.urdf").read_text()

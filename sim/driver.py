@@ -2,9 +2,9 @@
 
 ``create_driver`` validates ``options.settings`` strictly, starts the physics thread and returns a
 Driver whose arm, cameras, clock and ground truth read and write the engine's slots.
-``extras["close"]`` (async) stops the thread; ``extras["food"]`` names the food in the bowl;
-``extras["engine"]`` is the SimEngine, for tests and evaluation scripts that need to reach into the
-world (``await engine.run(lambda world: ...)``); ``extras["faults"]`` injects named faults
+``driver.close()`` stops the thread; ``driver.info`` names the food, the tools and the spoon holder;
+``driver.sim`` is a SimHandle: ``.engine`` the SimEngine, for tests and evaluation scripts that need
+to reach into the world (``await engine.run(lambda world: ...)``), ``.faults`` injects named faults
 (sim/faults.py). The arm's command watchdog runs in a thread of the engine, on wall time.
 """
 
@@ -13,10 +13,11 @@ from __future__ import annotations
 import asyncio
 import functools
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
-from feedd.drivers.protocol import Driver, DriverError, DriverOptions, FloatArray
+from feedd.drivers.protocol import Driver, DriverError, DriverInfo, DriverOptions, FloatArray
 from sim.arm import SimArm
 from sim.cameras import SimCamera
 from sim.engine import SimEngine
@@ -25,8 +26,24 @@ from sim.kinematics import shared_kinematics
 from sim.objects import ObjectTruth
 from sim.scene import TruthSnapshot
 from sim.settings import parse_settings
+from sim.tools import spoon_holder_pose, tool_frames
 
 DRIVER_NAME = "pybullet"
+
+
+@dataclass(frozen=True)
+class SimHandle:
+    """``Driver.sim`` of this driver: the world's engine and its fault injections."""
+
+    engine: SimEngine
+    faults: SimFaults
+
+
+def sim_handle(driver: Driver) -> SimHandle:
+    """The SimHandle of a sim driver; DriverError for any other driver."""
+    if not isinstance(driver.sim, SimHandle):
+        raise DriverError(f"not a PyBullet sim driver: {driver.name!r} has no sim handle")
+    return driver.sim
 
 
 class SimClock:
@@ -97,10 +114,9 @@ async def create_driver(options: DriverOptions) -> Driver:
         cameras={name: SimCamera(slot, engine.health) for name, slot in engine.camera_slots.items()},
         clock=SimClock(engine),
         truth=SimTruth(engine),
-        extras={
-            "close": close,
-            "engine": engine,
-            "food": settings.food,
-            "faults": SimFaults(engine.arm_slots, engine.camera_slots),
-        },
+        info=DriverInfo(
+            tools=tool_frames(), food=settings.food, spoon_holder=spoon_holder_pose(), simulated=True
+        ),
+        sim=SimHandle(engine, SimFaults(engine.arm_slots, engine.camera_slots)),
+        closer=close,
     )

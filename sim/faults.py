@@ -1,9 +1,9 @@
-"""Named fault injections of the sim driver, for tests and drills: ``driver.extras["faults"]``.
+"""Named fault injections of the sim driver, for tests and drills: ``driver.sim.faults``.
 
 Each fault acts where the real one would (a camera slot, the arm's link, the physics thread), so the
 daemon meets it only through the driver protocol::
 
-    faults = driver.extras["faults"]
+    faults = driver.sim.faults  # a sim.driver.SimHandle
     faults.inject("camera_stopped", camera="scene")
     faults.clear("camera_stopped")
 

@@ -1,4 +1,4 @@
-"""Kinematics of the Panda with its spoon, on a private kinematics-only PyBullet client.
+"""Kinematics of the Panda with its spoon frame, on a private kinematics-only PyBullet client.
 
 The model loads the same URDF as the simulated world (sim/assets.py), so the tool pose it computes
 is the world arm's to numerical precision. Calls are serialised by a lock: PyBullet clients are not
@@ -18,6 +18,7 @@ from sim.assets import SPOON_CAMERA_LINK, TOOL_LINK, robot_urdf
 
 ARM_JOINT_NAMES = tuple(f"panda_joint{i}" for i in range(1, 8))
 FINGER_JOINT_NAMES = ("panda_finger_joint1", "panda_finger_joint2")
+HAND_LINK = "panda_hand"
 FINGER_MAX_OPENING = 0.04  # per finger, m
 FINGER_MAX_SPEED = 0.2  # per finger, m/s (URDF limit)
 
@@ -31,6 +32,8 @@ class ArmLayout:
     movable_joints: tuple[int, ...]  # every non-fixed joint, in PyBullet's order (9 on the Panda)
     tool_link: int
     spoon_camera_link: int
+    hand_link: int
+    finger_links: tuple[int, ...]  # the fingers' links (a joint's child link has the joint's index)
     limits: JointLimits
     max_effort: FloatArray  # N m
 
@@ -66,6 +69,8 @@ def describe_arm(client: int, body: int) -> ArmLayout:
         movable_joints=tuple(movable),
         tool_link=links[TOOL_LINK],
         spoon_camera_link=links[SPOON_CAMERA_LINK],
+        hand_link=links[HAND_LINK],
+        finger_links=tuple(joints[name] for name in FINGER_JOINT_NAMES),
         limits=limits,
         max_effort=np.array([info_by_index[j][10] for j in arm]),
     )

@@ -5,12 +5,15 @@ a second (smaller) bowl of green peas, on the person's left of the table (-y: th
 so their right is +y), beside the robot's base within the Panda's reach (at most 0.7 m), clear of
 the spoon's path from the bowl to the mouth and out of the spoon camera's view, both at its
 calibration pose (+y: the Otsu mask wants bare cloth) and above the bowl (it looks along -y).
-Simple honest shapes with mass and friction, so a
-gripper can grasp them later. The scene camera looks at the face and sees none of them; the
+Simple honest shapes with mass and friction, so the
+gripper can grasp them. The scene camera looks at the face and sees none of them; the
 workspace camera (``WORKSPACE_CAMERA_EYE``) looks down on them.
 
+The red jar stands on the person's left of the others. Every grasp point is inside the default
+safety box (``safety.workspace_min`` y = -0.60), with room for the open fingers between neighbours.
+
 Layouts (``[driver.settings] objects``): ``default``, ``none``, ``two_red_jars`` (a second red jar
-further to the person's left, for "two red jars: left or right?").
+on the person's right, for "two red jars: left or right?").
 """
 
 from __future__ import annotations
@@ -31,8 +34,8 @@ RGBA = tuple[float, float, float, float]
 
 # Workspace RGB-D camera on a post above the robot's right side, looking down on the objects
 # (the speech paper photographs the workspace from a predefined pose). 15 degrees off vertical.
-WORKSPACE_CAMERA_EYE = np.array([0.02, -0.32, 0.72])
-WORKSPACE_CAMERA_TARGET = np.array([0.02, -0.52, 0.0])
+WORKSPACE_CAMERA_EYE = np.array([0.02, -0.25, 0.72])
+WORKSPACE_CAMERA_TARGET = np.array([0.02, -0.45, 0.0])
 
 _WHITE: RGBA = (0.95, 0.95, 0.95, 1.0)
 _BLUE: RGBA = (0.15, 0.30, 0.85, 1.0)
@@ -96,7 +99,7 @@ MEDICINE_JAR = ObjectSpec(
     "medicine jar",
     "jar",
     ("blue", "white"),
-    (0.02, -0.37),
+    (0.02, -0.30),
     (_cylinder(0.022, 0.058, _WHITE), _cylinder(0.023, 0.016, _BLUE, bottom=0.058)),
     mass=0.12,
 )
@@ -104,16 +107,16 @@ RED_JAR = ObjectSpec(
     "red jar",
     "jar",
     ("red",),
-    (-0.10, -0.42),
+    (-0.07, -0.53),
     (_cylinder(0.028, 0.055, _RED), _cylinder(0.030, 0.012, _DARK_RED, bottom=0.055)),
     mass=0.15,
 )
-SECOND_RED_JAR = ObjectSpec("red jar", "jar", ("red",), (-0.10, -0.60), RED_JAR.parts, mass=0.15)
+SECOND_RED_JAR = ObjectSpec("red jar", "jar", ("red",), (-0.07, -0.35), RED_JAR.parts, mass=0.15)
 BOTTLE = ObjectSpec(
     "bottle",
     "bottle",
     ("green",),
-    (0.14, -0.63),
+    (0.20, -0.57),
     (_cylinder(0.028, 0.11, _GREEN), _cylinder(0.013, 0.045, _GREEN, bottom=0.11)),
     mass=0.30,
 )
@@ -121,23 +124,23 @@ THERMOMETER = ObjectSpec(
     "thermometer",
     "thermometer",
     ("grey",),
-    (0.02, -0.655),
+    (0.02, -0.585),
     (Part("box", (0.007, 0.065, 0.006), _GREY, 0.006),),
     mass=0.03,
 )
 APPLE = ObjectSpec(
-    "apple", "apple", ("red",), (0.02, -0.50), (Part("sphere", (0.036,), _APPLE_RED, 0.036),), 0.18
+    "apple", "apple", ("red",), (0.02, -0.43), (Part("sphere", (0.036,), _APPLE_RED, 0.036),), 0.18
 )
 BREAD = ObjectSpec(
     "bread",
     "bread",
     ("brown",),
-    (0.13, -0.52),
+    (0.13, -0.45),
     (Part("box", (0.045, 0.032, 0.016), _BREAD_BROWN, 0.016),),
     mass=0.04,
-    yaw=1.2,
+    yaw=0.0,  # long side along x: the hand's bar (across the fingers) then clears the cup and the bottle
 )
-SECOND_BOWL_XY = (0.14, -0.36)
+SECOND_BOWL_XY = (0.14, -0.29)
 
 
 def second_bowl_spec() -> ObjectSpec:

@@ -17,7 +17,7 @@ import numpy as np
 
 from feedd.drivers.protocol import DriverOptions, FloatArray
 from sim import world
-from sim.driver import create_driver
+from sim.driver import create_driver, sim_handle
 from sim.engine import SimEngine
 from sim.ik import solve_pose
 from sim.scene import SimWorld
@@ -49,8 +49,7 @@ async def record(seed: int = 0) -> tuple[ScoopDemo, float]:
     """Run the demonstration; returns the recording and the grams it scooped (at full speed)."""
     driver = await create_driver(DriverOptions(seed=seed, settings=CAMERAS_OFF))
     try:
-        engine = driver.extras["engine"]
-        assert isinstance(engine, SimEngine)
+        engine = sim_handle(driver).engine
         await driver.arm.enable()
         scoop_point = await bowl_scoop_point(engine)
         tick = 1.0 / DEMO_RATE_HZ

@@ -18,6 +18,7 @@ from feedd.drivers.protocol import FloatArray
 from sim import world
 from sim.arm import ArmBody, ArmSlots
 from sim.cameras import CameraSchedule, CameraSlot, CameraSpec, render
+from sim.cup import Cup, CupTruth
 from sim.food import FOOD_PROFILES, Food, configure_physics, create_bowl, create_table
 from sim.objects import WORKSPACE_CAMERA_EYE, WORKSPACE_CAMERA_TARGET, ObjectTruth, TableObjects
 from sim.person import BiteWatcher, Person, head_motion
@@ -35,6 +36,7 @@ class TruthSnapshot:
     bites: int
     stamp: float
     objects: tuple[ObjectTruth, ...] = ()  # the table's objects where they are (evaluation only)
+    cup: CupTruth | None = None  # the drinking cup and its drink (evaluation only)
 
 
 @dataclass
@@ -110,6 +112,7 @@ class SimWorld:
         count = profile.count if settings.grain_count is None else settings.grain_count
         self.food = Food(self.client, profile, count, seed)
         self.objects = TableObjects(self.client, settings.objects)
+        self.cup = Cup(self.client, ml=settings.drink_ml) if settings.cup else None
         self.arm = ArmBody(self.client, arm_slots)
         self.person = Person(self.client, head_motion(settings.head_motion, rng))
         self.bites = BiteWatcher(settings.bite_reach, settings.bite_dwell, settings.bite_still_speed)
@@ -158,13 +161,15 @@ class SimWorld:
             self._pacer.wait(now)
 
     def _watch(self, now: float) -> None:
-        self._tool_pose = self.arm.tool_pose()
+        self._tool_pose = self.arm.spoon_pose()  # the spoon where it is: in the hand or in its holder
         spoon = self._tool_pose[:3, 3]
         self.person.update(now, spoon)
         if self.bites.update(now, spoon, self.person.mouth_position()):
             self.food.eat(self.food.on_spoon(self._tool_pose))
             self.bite_count += 1
         self.food.maintain_sleep(now, spoon)
+        if self.cup is not None:
+            self.cup.update(now, self.person.head_pose(), self.person.mouth_position())
 
     def _render_due(self) -> None:
         now = self.physics_time
@@ -190,6 +195,7 @@ class SimWorld:
             bites=self.bite_count,
             stamp=self.physics_time,
             objects=self.objects.truth(),
+            cup=None if self.cup is None else self.cup.truth(),
         )
 
     def tool_pose(self) -> FloatArray:

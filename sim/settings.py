@@ -89,6 +89,8 @@ class SimSettings(BaseModel):
     scene_camera: SceneCameraSettings = SceneCameraSettings()
     spoon_camera: SpoonCameraSettings = SpoonCameraSettings()
     objects: ObjectLayout = "default"
+    cup: bool = Field(default=True, description="the drinking cup on the table (sim/cup.py)")
+    drink_ml: int = Field(default=200, ge=0, le=300, description="ml in the cup, one 1 ml particle each")
     workspace_camera: WorkspaceCameraSettings = WorkspaceCameraSettings()
     start_joints: list[float] | None = Field(
         default=None,

@@ -1,4 +1,4 @@
-"""The spoon fixed to the Panda's hand, and the little camera that looks at its bowl.
+"""The spoon held in the Panda's fingers, and the little camera on the hand that looks at its bowl.
 
 Everything is given in the TOOL frame: origin at the centre of the spoon bowl's floor, z = the
 spoon's up normal, x = along the spoon's axis (the handle's direction in the bowl's plane) pointing
@@ -6,10 +6,12 @@ away from the hand. The handle rises 30 degrees from the bowl's plane, like a be
 a straight handle lying flat would hit the rim of a 4.5 cm deep bowl before the spoon is level.
 
 Mounting. The Panda cannot hold its hand horizontal low over a table (joint 6 runs out), so the
-spoon is mounted at right angles to the hand: with the spoon level, the hand points straight down,
-the Panda's most dexterous posture. A short bracket on the side of the hand (clear of the fingers, so
-the gripper can still close on a cup) holds the handle's end; level, the fingertips are 2 cm above
-the spoon's plane and 15 cm behind its bowl, clear of the food.
+spoon is held at right angles to the hand: with the spoon level, the hand points straight down,
+the Panda's most dexterous posture. The fingers hold a grip tab at the handle's end (a keyed grasp,
+like a tool changer's pins: sim/tools.py); level, the fingertips are 2 cm above the spoon's plane and
+15 cm behind its bowl, clear of the food. The spoon is a body of its own (sim/tools.py creates it),
+put down in its holder when the hand needs to be free; the tool frame and the spoon camera stay
+fixed to the hand (sim/assets.py), where the held spoon's bowl is.
 """
 
 from __future__ import annotations
@@ -40,6 +42,12 @@ _HANDLE_CENTRE = (
     _HANDLE_START[1] + _HANDLE_HALF_LENGTH * math.sin(HANDLE_BEND),
 )
 
+# The grip tab, held between the fingertips: 2 cm across the fingers' travel, its centre 9.8 cm down
+# the hand's axis (the pads span 9.4-11.2 cm), clear of the palm (which ends at 6.6 cm).
+_GRIP_HALF_WIDTH = 0.010
+_GRIP_CENTRE = (-0.155, 0.037)  # (x, z) in the tool frame = hand (0, 0, 0.098)
+SPOON_GRIP_WIDTH = 2 * _GRIP_HALF_WIDTH
+
 # A shallow bowl about 4 cm x 3 cm: a floor, two sloped side walls, a low front lip, a back wall,
 # then the handle and the bracket that holds it to the side of the hand.
 SPOON_BOXES: tuple[SpoonBox, ...] = (
@@ -69,7 +77,12 @@ SPOON_BOXES: tuple[SpoonBox, ...] = (
         (_HANDLE_CENTRE[0], 0.0, _HANDLE_CENTRE[1]),
         (0.0, HANDLE_BEND, 0.0),
     ),
-    SpoonBox((0.006, 0.008, 0.015), (-0.120, 0.0, 0.062)),
+    # A short neck down from the handle's end to the grip tab the fingers hold (see GRIP_* below).
+    SpoonBox((0.0165, 0.004, 0.003), (-0.1305, 0.0, 0.048), (0.0, -math.atan2(0.022, 0.025), 0.0)),
+    SpoonBox(
+        (0.012, _GRIP_HALF_WIDTH, 0.010),
+        (_GRIP_CENTRE[0], 0.0, _GRIP_CENTRE[1]),
+    ),
 )
 SPOON_RGBA = (0.15, 0.35, 0.85, 1.0)  # blue plastic: contrasts with the cloth (Otsu) and the food (hue)
 SPOON_MASS = 0.03  # kg

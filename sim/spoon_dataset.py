@@ -122,10 +122,9 @@ def collector_settings(food: str) -> dict[str, object]:
 
 
 def engine_of(driver: Driver) -> SimEngine:
-    engine = driver.extras.get("engine")
-    if not isinstance(engine, SimEngine):
-        raise DriverError("not a sim driver: extras['engine'] is missing")
-    return engine
+    from sim.driver import sim_handle  # here: sim.driver imports much of sim
+
+    return sim_handle(driver).engine
 
 
 async def capture_spoon(driver: Driver) -> Frame:
@@ -255,7 +254,7 @@ class SpoonCollector:
         self.poses = poses
         self.plan = plan
         self.rng = np.random.default_rng(seed)
-        food = str(driver.extras.get("food", "rice"))
+        food = driver.info.food or "rice"
         self.food = food
         self.max_grains = plan.max_grains or FULL_SPOON_GRAINS.get(food, 20)
         self.samples: list[SpoonSample] = []

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -18,17 +19,25 @@ from feedd.config import Config, load_config, parse_config
 from feedd.drivers.protocol import (
     Driver,
     DriverHalted,
+    DriverInfo,
     FloatArray,
     Frame,
+    GripperState,
+    GripResult,
     Health,
     HealthReport,
     Intrinsics,
     KinematicModel,
+    ToolFrame,
+    ToolName,
 )
 from feedd.motion.panda_model import PandaKinematics, spoon_tool_offset
 from feedd.motion.scoop import ScoopDemo
 from feedd.vision.synthetic import spoon_image
 
+SPOON_GRIP_WIDTH = 0.02
+# The spoon holder, as in the sim (sim/tools.py): the spoon frame level 5 cm over the table.
+SPOON_HOLDER = np.array([[1.0, 0, 0, 0.16], [0, 1.0, 0, 0.36], [0, 0, 1.0, 0.05], [0, 0, 0, 1.0]])
 SPOON_INTRINSICS = Intrinsics(width=160, height=120, fx=150.0, fy=150.0, cx=80.0, cy=60.0)
 
 
@@ -57,6 +66,8 @@ class FakeArm:
         self.watchdog_s: float | None = None
         self.watchdog_tripped: str | None = None
         self._last_feed = time.monotonic()
+        self._gripper = GripperState(GripResult.HOLDING, SPOON_GRIP_WIDTH, ToolName.SPOON)
+        self.spoon_in_holder = False
 
     @property
     def kinematics(self) -> KinematicModel:
@@ -106,8 +117,37 @@ class FakeArm:
         self.target = np.array(q_target, dtype=float)
         self.commands += 1
 
-    async def set_gripper(self, width: float) -> None:
-        return None
+    async def grasp(self, width: float = 0.0, force: float = 20.0) -> GripperState:
+        """Closing at the holder with the spoon in it takes the spoon; anywhere else closes on nothing."""
+        if self._halted:
+            return replace(self._gripper, result=GripResult.FAILED)
+        if self._gripper.holding is None and self.spoon_in_holder and self._at_holder():
+            self.spoon_in_holder = False
+            self._gripper = GripperState(GripResult.HOLDING, SPOON_GRIP_WIDTH, ToolName.SPOON)
+        elif self._gripper.holding is None:
+            self._gripper = GripperState(GripResult.EMPTY, width)
+        await asyncio.sleep(0)
+        return self._gripper
+
+    async def release(self, width: float = 0.08) -> GripperState:
+        if self._halted:
+            return replace(self._gripper, result=GripResult.FAILED)
+        if self._gripper.holding is ToolName.SPOON:
+            self.spoon_in_holder = self._at_holder()  # let go elsewhere, it falls (and is lost)
+        self._gripper = GripperState(GripResult.EMPTY, width)
+        await asyncio.sleep(0)
+        return self._gripper
+
+    def gripper(self) -> GripperState:
+        return self._gripper
+
+    def leave_spoon(self, *, in_holder: bool) -> None:
+        """Start with the hand empty: the spoon in its holder (another flow put it away), or lost."""
+        self.spoon_in_holder = in_holder
+        self._gripper = GripperState(GripResult.EMPTY, 0.08)
+
+    def _at_holder(self) -> bool:
+        return bool(np.linalg.norm(self._kin.tool_pose(self.q)[:3, 3] - SPOON_HOLDER[:3, 3]) < 0.01)
 
     def health(self) -> HealthReport:
         if self.watchdog_tripped is not None:
@@ -188,7 +228,11 @@ def fake_driver(config: Config) -> tuple[Driver, FakeWorld]:
         arm=world.arm,
         cameras={"spoon": world.spoon},
         clock=FakeClock(world),
-        extras={"food": "rice"},
+        info=DriverInfo(
+            tools={ToolName.SPOON: ToolFrame(ToolName.SPOON, np.eye(4))},
+            food="rice",
+            spoon_holder=SPOON_HOLDER.copy(),
+        ),
     )
     return driver, world
 

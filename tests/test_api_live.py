@@ -147,8 +147,11 @@ async def test_commands_the_state_does_not_take_answer_409_with_reason(live: Liv
         assert go.json()["code"] == "command_refused" and "start a meal" in go.json()["message"]
         reset = await http.post("/api/v1/commands/reset", headers=JSON)
         assert reset.status_code == 409 and reset.json()["result"]["state_after"] == "idle"
-        drink = await http.post("/api/v1/commands/drink", headers=JSON)
-        assert drink.status_code == 409 and drink.json()["code"] == "not_available"
+        select = await http.post("/api/v1/commands/select", headers=JSON)
+        assert select.status_code == 409 and select.json()["code"] == "not_available"
+        # open with nothing in the hand: refused with its reason, nothing moves
+        opened = await http.post("/api/v1/commands/open", headers=JSON)
+        assert opened.status_code == 409 and opened.json()["message"]
         assert (await http.post("/api/v1/commands/go", json={"args": "now"})).status_code == 422
         bad = await http.patch("/api/v1/settings", json={"speed_near_mps": 0.2, "speed_far_mps": 0.1})
         assert bad.status_code == 422 and bad.json()["code"] == "config_invalid"

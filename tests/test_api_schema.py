@@ -33,6 +33,7 @@ async def served(tmp_path_factory: pytest.TempPathFactory) -> AsyncIterator[ApiS
     data["store"]["data_dir"] = str(data_dir)
     daemon = Daemon(parse_config(data, origin="test"), data_dir=data_dir)
     await daemon.start()
+    await _one_workspace_frame(daemon)
     server = ApiServer(create_app(daemon), "127.0.0.1", 0)
     await server.start()
     try:
@@ -40,6 +41,22 @@ async def served(tmp_path_factory: pytest.TempPathFactory) -> AsyncIterator[ApiS
     finally:
         await server.stop()
         await daemon.stop()
+
+
+async def _one_workspace_frame(daemon: Daemon) -> None:
+    """The workspace camera renders only while a flow looks at the table, and answers 503 no_frame
+    before its first frame (documented, tested in test_api_flows): give it one, as a look would."""
+    camera = daemon.driver.cameras.get("workspace")
+    if camera is None:
+        return
+    camera.set_rate(5.0)
+    try:
+        for _ in range(400):  # a safety net of 20 s wall, not a timing assertion
+            if camera.latest() is not None:
+                break
+            await asyncio.sleep(0.05)
+    finally:
+        camera.set_rate(0.0)
 
 
 async def test_schemathesis_finds_no_server_error_and_no_schema_break(
@@ -57,8 +74,9 @@ async def test_schemathesis_finds_no_server_error_and_no_schema_break(
         "--workers", "1",
         "--request-timeout", "30",
         # an endless MJPEG stream has no end for a checker to wait for; a WAV body it cannot generate
-        # (the audio route's answers to bad bodies are tested in test_api_live)
-        "--exclude-path-regex", "/stream$|/speech/audio$",
+        # (the audio route's answers to bad bodies are tested in test_api_live); the camera calibration
+        # answers 503 not_available until the daemon has the routine (test_api_flows checks that)
+        "--exclude-path-regex", "/stream$|/speech/audio$|/calibration/camera$",
         "--no-color",
         "--report-dir", str(tmp_path),
     ]  # fmt: skip

@@ -24,11 +24,12 @@ from api.app import create_app
 from api.server import ApiServer, serve_api
 from feedd.commands import Command, CommandKind, CommandResult
 from feedd.config import Config, MealSettings, parse_config
+from feedd.daemon import apply_active_profile
 from feedd.drivers.protocol import Frame as CameraFrame
 from feedd.drivers.protocol import Health, HealthReport, Intrinsics
-from feedd.errors import ConfigError, MotionLocked
+from feedd.errors import ConfigError, FeeddError, MotionLocked
 from feedd.events import EventBus, EventKind
-from feedd.flows import DESCRIPTIONS, MOVING, State, refusal_reason
+from feedd.flows import DESCRIPTIONS, MOVING, CameraOverlays, State, refusal_reason
 from feedd.store import MealLog
 
 # Every POST says it is JSON, even without a body: the API refuses any other (415), so a web page
@@ -80,9 +81,8 @@ class FakeController:
         self.settings: MealSettings = config.meal
         self.bus = bus
         self._state = State.IDLE
-        self.meal: Any = None
         self.meal_id: str | None = None
-        self.spoon_cal = None
+        self.flow_status: dict[str, Any] = {}  # a flow's part of the status ("flow", "drink", "objects", ...)
         self.bites = 0
         self.meals = 0
 
@@ -144,6 +144,7 @@ class FakeController:
                 },
             },
             "ticks": 10,
+            **self.flow_status,
         }
 
     def update_settings(self, changes: dict[str, Any]) -> MealSettings:
@@ -156,6 +157,9 @@ class FakeController:
 
     def mouth_estimate(self) -> tuple[None, float]:
         return None, math.inf
+
+    def camera_overlays(self) -> CameraOverlays:
+        return CameraOverlays(mouth=None, mouth_age_s=math.inf)
 
     def finish_bite(self, grams: float, rescoops: int) -> None:
         """What the real flow publishes at the end of one bite, then back to idle."""
@@ -229,12 +233,16 @@ class FakeDaemon:
         self.store.attach(self.bus)
         self.controller = FakeController(config, self.bus)
         self.driver = FakeDriver()
+        self.active_profile = apply_active_profile(self.store, self.controller)  # as the daemon does
 
     speech = None
     switch = None
 
     async def submit(self, command: Command) -> CommandResult:
         return await self.controller.submit(command)
+
+    async def calibrate_camera(self) -> dict[str, Any]:
+        raise FeeddError("camera calibration is not available yet", code="not_available")
 
     def status(self) -> dict[str, Any]:
         status = self.controller.status()
@@ -417,20 +425,37 @@ async def test_profiles_create_switch_delete_and_persist(served: Served, tmp_pat
         other.close()
 
 
-async def test_active_profile_is_applied_when_the_api_starts(served_factory: Any) -> None:
+async def test_active_profile_is_applied_when_the_daemon_starts(served_factory: Any) -> None:
     first = await served_factory()
     async with first.client() as http:
         await http.put("/api/v1/profiles/bed", json={"settings": {"autonomy": "step", "max_rescoops": 7}})
         await http.post("/api/v1/profiles/bed/activate", headers=JSON)
-    # a new daemon on the same data (a restart): the active profile is in force again
+    # a new daemon on the same data (a restart): the daemon puts the active profile in force itself,
+    # before any API runs (so `feedd demo` honours it too), and the API reports it
     daemon = FakeDaemon(first.daemon.config, first.daemon.store.path.parent)
+    assert daemon.controller.settings.max_rescoops == 7 and daemon.active_profile == "bed"
     server = ApiServer(create_app(daemon), "127.0.0.1", 0)
     await server.start()
     try:
-        assert daemon.controller.settings.max_rescoops == 7
+        async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{server.port}") as http:
+            assert (await http.get("/api/v1/status")).json()["profile"] == "bed"
     finally:
         await server.stop()
         daemon.store.close()
+
+    # a profile this version refuses (saved by hand, out of bounds) is dropped, the config's settings stay
+    store = MealLog(first.daemon.store.path)
+    try:
+        store.save_profile("stale", {"max_rescoops": 7, "speed_far_mps": 99.0})
+        store.set_active_profile("stale")
+    finally:
+        store.close()
+    again = FakeDaemon(first.daemon.config, first.daemon.store.path.parent)
+    try:
+        assert again.active_profile is None and again.store.active_profile() is None
+        assert again.controller.settings.max_rescoops == first.daemon.config.meal.max_rescoops
+    finally:
+        again.store.close()
 
 
 # ---------------------------------------------------------------------------------------------- meals

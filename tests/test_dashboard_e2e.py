@@ -14,8 +14,11 @@ import pytest_asyncio
 
 from api.app import create_app
 from api.server import ApiServer
+from feedd.commands import Command, CommandKind, CommandResult
 from feedd.config import Config, load_config, parse_config
 from feedd.daemon import Daemon
+from feedd.events import EventKind
+from feedd.flows import State
 
 playwright_api = pytest.importorskip("playwright.async_api")
 
@@ -38,6 +41,7 @@ CHROMIUM_ARGS = [
 ]
 WAIT_MS = 600_000  # a safety net for a stuck run, not a timing assertion
 SHOT_FOR_THE_LEAD = Path("/tmp/feedd-dashboard.png")
+JOBS_SHOT = Path("/tmp/feedd-dashboard-jobs.png")
 
 
 def live_config(data_dir: Path, port: int) -> Config:
@@ -163,3 +167,121 @@ async def test_reconnects_by_itself_when_the_daemon_restarts(page: Any, stack: S
     await page.wait_for_selector("#banner", state="hidden")
     await page.wait_for_function("document.getElementById('waiting-for').textContent === 'Start a meal'")
     assert await page.locator("#history-body tr").count() >= 1  # the log survived the restart
+
+
+# ------------------------------------------------------------------ other jobs, against the API's fake
+
+
+async def test_drink_give_and_the_object_table_render_and_send(tmp_path: Path) -> None:
+    """The flows' part of the status drawn from the status alone (the fake daemon of test_api_unit
+    says a drink and then a give are under way): the buttons, the tilt, the sips, the object boxes on
+    the workspace image, a tap that sends give with the object's id, and the meal log's sips and
+    hand-overs with their source command."""
+    from tests.test_api_unit import FakeCamera, FakeDaemon, make_config
+
+    daemon = FakeDaemon(make_config(tmp_path), tmp_path)
+    workspace = FakeCamera("workspace", 320, 240)
+    workspace.produce(1.0)
+    daemon.driver.cameras = {**daemon.driver.cameras, "workspace": workspace}
+    health = {"arm": "ok", "cameras": {"scene": "ok", "spoon": "ok", "workspace": "ok"}, "loop": {}}
+    controller = daemon.controller
+    controller.flow_status = {
+        "flow": "drink",
+        "health": health,
+        "drink": {
+            "sub_task": "4 tilt",
+            "tilt_deg": 20.0,
+            "tilt_max_deg": 45.0,
+            "sips": [{"ml": 12.0, "spilled_ml": 0.5}],
+            "cup": {"ml_left": 138.0},
+        },
+    }
+    sent: list[Command] = []  # what reached the daemon (the log keeps one refusal a second)
+    submit = daemon.submit
+
+    async def recording(command: Command) -> CommandResult:
+        sent.append(command)
+        return await submit(command)
+
+    daemon.submit = recording  # type: ignore[method-assign]
+    server = ApiServer(create_app(daemon), "127.0.0.1", 0)
+    await server.start()
+    try:
+        async with playwright_api.async_playwright() as p:
+            browser = await p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            context = await browser.new_context(viewport={"width": 1400, "height": 1000}, bypass_csp=True)
+            tab = await context.new_page()
+            tab.set_default_timeout(60_000)
+            errors: list[str] = []
+            tab.on("pageerror", lambda err: errors.append(str(err)))
+            await tab.goto(
+                f"http://127.0.0.1:{server.port}/", wait_until="domcontentloaded"
+            )  # streams never end
+            await tab.wait_for_selector("#connection.up")
+
+            for button in ("#btn-start", "#btn-drink", "#btn-give", "#btn-calibrate", "#give-text"):
+                assert await tab.is_visible(button), button
+            assert await tab.is_hidden("#btn-open")  # nothing to release while drinking
+            await tab.wait_for_selector("#drink-box:not([hidden])")
+            assert await tab.text_content("#drink-tilt-words") == "20° of 45°"
+            assert await tab.text_content("#drink-step") == "Step 4: tilt"
+            assert await tab.is_visible("#btn-less")  # tilted: a step back is offered beside Go
+            assert "12.0 ml" in await tab.text_content("#drink-sips")
+            assert "0.5 ml spilled" in await tab.text_content("#drink-sips")
+            assert await tab.is_hidden("#give-box")
+
+            # The give flow now: waiting for "open", with two objects on the table.
+            controller.flow_status = {
+                "flow": "give",
+                "health": health,
+                "give": {"object": "red jar", "stage": "waiting_for_open", "handed_over": None},
+                "objects": [
+                    {"id": 2, "name": "red jar", "side": "left", "bbox_px": [40, 60, 50, 60]},
+                    {"id": 3, "name": "bottle", "side": "right", "bbox_px": [200, 50, 40, 90]},
+                ],
+            }
+            controller.set_state(State.IDLE, "test")  # a state event: the page asks for the status
+            await tab.wait_for_selector("#btn-open:not([hidden])")
+            assert await tab.is_hidden("#drink-box")
+            assert "red jar" in await tab.text_content("#give-step")
+            await tab.wait_for_function(
+                "document.querySelectorAll('#objects-overlay rect.object-box').length === 2"
+            )
+            assert "bottle (right)" in await tab.text_content("#objects-line")
+            await tab.click("#objects-overlay rect[data-object='3']")
+            await tab.wait_for_function(
+                "document.getElementById('jobs-message').textContent.startsWith('Give')"
+            )
+            assert "was not taken" in await tab.text_content("#jobs-message")  # the fake has no give flow
+
+            await tab.fill("#give-text", "the red jar on the left")
+            await tab.press("#give-text", "Enter")
+            await tab.click("#btn-calibrate")
+            await tab.wait_for_function(
+                "document.getElementById('jobs-message').textContent.startsWith('Calibrate camera: ')"
+            )
+            assert "not available" in await tab.text_content("#jobs-message")
+
+            daemon.bus.publish(EventKind.SIP, ml=12.0, spilled_ml=0.5, source="switch", command_id=4)
+            daemon.bus.publish(
+                EventKind.HANDOVER,
+                object="red jar",
+                success=True,
+                result="handed_over",
+                source="speech",
+                command_id=5,
+            )
+            await tab.wait_for_selector("#results-body tr.handover-row")
+            await tab.wait_for_selector("#results-body tr.sip-row")
+            row = await tab.text_content("#results-body tr.handover-row")
+            assert "red jar" in row and "handed over" in row and "speech (command 5)" in row
+            assert "12.0 ml" in await tab.text_content("#results-body tr.sip-row")
+            await tab.screenshot(path=str(JOBS_SHOT), full_page=True)
+            assert not errors, errors
+            await browser.close()
+    finally:
+        await server.stop()
+        daemon.store.close()
+
+    gives = [c.args for c in sent if c.kind is CommandKind.GIVE]
+    assert {"object_id": 3} in gives and {"description": "the red jar on the left"} in gives

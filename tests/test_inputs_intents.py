@@ -119,17 +119,17 @@ def test_left_and_right_are_the_persons_own() -> None:
 @pytest.mark.parametrize(
     ("text", "code", "says"),
     [
-        ("give me the medicine jar", "object_unclear", "which one"),
-        ("give me the red one", "object_unclear", "which one"),
-        ("give me the purple bottle", "object_unclear", "I do not see the purple bottle"),
-        ("give me the thermometer", "object_unclear", "I do not see"),
-        ("give me the cup on the left", "object_unclear", "not on your left"),
+        ("give me the medicine jar", "object_unclear", "two medicine jars: left or right?"),
+        ("give me the red one", "object_unclear", "two red objects"),
+        ("give me the purple bottle", "object_unclear", "no purple bottle in view; I see: a red jar"),
+        ("give me the thermometer", "object_unclear", "no thermometer in view"),
+        ("give me the cup on the left", "object_unclear", "on your right, not your left"),
         ("give me", "not_understood", "what?"),
         ("give me the one", "object_unclear", "which object"),
         ("give me the red jar on the left and right", "not_understood", "both left and right"),
         ("give me the red and blue jar", "not_understood", "more than one colour"),
         ("give me the jar with a straw", "not_understood", "with a straw"),
-        ("feed me the soup", "object_unclear", "I do not see the soup"),
+        ("feed me the soup", "object_unclear", "no soup in view"),
     ],
 )
 def test_unclear_objects_are_refused_with_why(text: str, code: str, says: str) -> None:

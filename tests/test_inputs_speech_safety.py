@@ -98,7 +98,7 @@ async def test_without_confirm_motion_a_motion_is_taken_at_once() -> None:
         ("no more food", "negation"),
         ("don't go", "negation"),
         ("feed me the red cup", "wrong_object"),
-        ("give me the bread", "wrong_object"),
+        ("feed me the bottle", "wrong_object"),
         ("drink from the bottle", "wrong_object"),
     ],
 )

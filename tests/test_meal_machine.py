@@ -14,9 +14,13 @@ import pytest
 from feedd.commands import Command, CommandKind, CommandSource
 from feedd.events import EventBus, EventKind
 from feedd.flows import BUSY, MOVING, NOT_YET, MealController, MealRun, State
+from feedd.flows.feed import FeedState
+from feedd.runtime.machine import Core
 from tests.fakes import dip_demo, fake_driver, make_config
 
-PAUSABLE = BUSY | {State.AWAITING_GO, State.WAITING_BITE}
+FEED_STATES = frozenset(FeedState)
+# Every flow's own states pause (machine.common_transitions), and a step waiting for go.
+PAUSABLE = frozenset(s for s in State if not isinstance(s, Core)) | {State.AWAITING_GO}
 
 
 async def _controller(**meal: object) -> tuple[MealController, EventBus]:
@@ -70,7 +74,14 @@ async def test_every_command_in_every_state_is_taken_or_refused_with_a_reason(
         if kind is CommandKind.CANCEL and state in (BUSY | {State.AWAITING_GO, State.WAITING_BITE}) - {
             State.RETREATING
         }:
-            assert result.accepted and result.state_after == State.RETREATING.value
+            # Where each flow's state declares cancel goes (the feed flow's: back from the face first).
+            cancel_to = State.spec(state.value).cancel_to if state is not State.AWAITING_GO else None
+            if state is State.AWAITING_GO or state in FEED_STATES:
+                assert result.accepted and result.state_after == State.RETREATING.value
+            elif cancel_to is not None:
+                assert result.accepted and result.state_after == cancel_to.value
+            else:
+                assert not result.accepted and result.reason
         if kind in NOT_YET and state not in (State.ESTOPPED, State.FAULT):
             assert not result.accepted and result.code == "not_available"
     finally:

@@ -79,3 +79,38 @@ def test_tracking_goal_follows_the_mouth_and_reports_its_loss() -> None:
         else:
             assert pose is not None
             assert np.allclose(pose[0], approach_pose(mouth, DeliveryGeometry(distance_to_mouth=0.05))[0])
+
+
+# ---------------------------------------------------------------------- the spoon tilt at the mouth
+
+
+def test_tilt_about_tip_keeps_the_tip_and_tips_it_down() -> None:
+    from feedd.motion.delivery import SPOON_TIP_OFFSET, tilted_about_tip
+    from feedd.motion.rotations import angle_between
+
+    rotation = np.eye(3)
+    position = np.array([0.6, 0.05, 0.4])
+    for degrees in (5.0, 25.0, 45.0):
+        new_position, quat = tilted_about_tip(position, rotation, math.radians(degrees), SPOON_TIP_OFFSET)
+        new_rotation = quat_to_matrix(quat)
+        tip_before = position + rotation @ SPOON_TIP_OFFSET
+        tip_after = new_position + new_rotation @ SPOON_TIP_OFFSET
+        assert np.linalg.norm(tip_after - tip_before) < 1e-9
+        assert math.degrees(angle_between(rotation, new_rotation)) == pytest.approx(degrees, abs=1e-6)
+        assert new_rotation[2, 0] < 0  # the spoon's x (toward the mouth) points down: food slides off
+        assert new_position[2] > position[2]  # the bowl rises behind the tip
+
+
+def test_tilt_goal_ramps_at_its_rate_and_refuses_too_far() -> None:
+    from feedd.motion.delivery import tilt_goal, tilted_about_tip
+    from feedd.motion.rotations import angle_between
+
+    goal = tilt_goal(np.zeros(3), np.eye(3), math.radians(20), math.radians(10), started=100.0)
+    for now, expected in ((100.0, 0.0), (101.0, 10.0), (102.0, 20.0), (110.0, 20.0)):
+        pose = goal(now)
+        assert pose is not None
+        assert math.degrees(angle_between(np.eye(3), quat_to_matrix(pose[1]))) == pytest.approx(
+            expected, abs=1e-6
+        )
+    with pytest.raises(SafetyFault):
+        tilted_about_tip(np.zeros(3), np.eye(3), math.radians(80), np.zeros(3))

@@ -1,4 +1,4 @@
-"""Faults injected into the real sim (``driver.extras["faults"]``, sim/faults.py), each with its safe
+"""Faults injected into the real sim (``driver.sim.faults``, sim/faults.py), each with its safe
 reaction:
 
 | fault               | reaction                                                                     |
@@ -32,6 +32,7 @@ from feedd.daemon import Daemon
 from feedd.drivers.protocol import DriverError, Health
 from feedd.events import Event, EventKind
 from feedd.flows import MealController, MealRun, State
+from sim.driver import sim_handle
 from sim.faults import SimFaults
 
 pytestmark = pytest.mark.sim
@@ -58,9 +59,7 @@ async def daemon(tmp_path: Path) -> AsyncIterator[Daemon]:
 
 
 def faults(d: Daemon) -> SimFaults:
-    found = d.driver.extras["faults"]
-    assert isinstance(found, SimFaults)
-    return found
+    return sim_handle(d.driver).faults
 
 
 async def submit(d: Daemon, kind: CommandKind) -> CommandResult:
@@ -167,7 +166,7 @@ async def test_a_disconnected_driver_faults_with_its_reason_and_halts(daemon: Da
 
 async def test_a_stalled_render_does_not_block_the_loop_and_the_estop_is_served(daemon: Daemon) -> None:
     c = daemon.controller
-    engine: Any = daemon.driver.extras["engine"]
+    engine = sim_handle(daemon.driver).engine
     assert (await submit(daemon, CommandKind.START_MEAL)).accepted
     await c.timers.sleep(0.5)
     assert c.moving

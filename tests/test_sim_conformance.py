@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from feedd.drivers import conformance
-from feedd.drivers.protocol import Driver, DriverOptions
+from feedd.drivers.protocol import Driver, DriverOptions, GripperState
 from sim.driver import create_driver
 
 pytestmark = pytest.mark.sim
@@ -55,3 +55,25 @@ async def test_the_suite_catches_a_wrong_jacobian(driver: Driver) -> None:
     broken = Driver(name="broken", arm=ArmWithBadModel(), cameras={}, clock=driver.clock)  # type: ignore[arg-type]
     with pytest.raises(AssertionError, match="jacobian disagrees"):
         await conformance.check_jacobian(broken)
+
+
+async def test_the_suite_catches_a_gripper_that_lets_go_while_halted(driver: Driver) -> None:
+    """A gripper that opens although the arm is halted (dropping the spoon) is caught."""
+
+    class ArmThatIgnoresHalt:
+        def __getattr__(self, name: str) -> object:
+            return getattr(driver.arm, name)
+
+        async def release(self, width: float = 0.08) -> GripperState:
+            was_halted = driver.arm.halted
+            if was_halted:
+                await driver.arm.enable()  # the bug: it moves the fingers anyway
+            state = await driver.arm.release(width)
+            if was_halted:
+                driver.arm.halt()
+            return state
+
+    broken = Driver(name="broken", arm=ArmThatIgnoresHalt(), cameras={}, clock=driver.clock)  # type: ignore[arg-type]
+    await driver.arm.enable()
+    with pytest.raises(AssertionError, match="release\\(\\) while halted reported empty"):
+        await conformance.check_gripper(broken)

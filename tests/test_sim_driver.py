@@ -11,20 +11,28 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from feedd.drivers.protocol import Driver, DriverError, DriverHalted, DriverOptions, Health
+from feedd.drivers.protocol import (
+    Driver,
+    DriverError,
+    DriverHalted,
+    DriverOptions,
+    GripResult,
+    Health,
+    ToolName,
+)
 from feedd.errors import ConfigError
 from sim import world
 from sim.cameras import CameraSchedule, CameraSlot, CameraSpec, metric_depth
-from sim.driver import create_driver
+from sim.driver import create_driver, sim_handle
 from sim.engine import SimEngine
 from sim.settings import parse_settings
+from sim.spoon import SPOON_GRIP_WIDTH
 
 CAMERAS_OFF = {"scene_camera": {"rate_hz": 0}, "spoon_camera": {"rate_hz": 0}}
 
 
 def _engine(driver: Driver) -> SimEngine:
-    engine = driver.extras["engine"]
-    assert isinstance(engine, SimEngine)
+    engine = sim_handle(driver).engine
     return engine
 
 
@@ -132,8 +140,11 @@ async def test_halt_from_another_thread_stops_the_arm_within_one_tick(driver: Dr
 
 
 @pytest.mark.sim
-async def test_gripper_opens_and_closes_as_clock_time_passes(driver: Driver) -> None:
+async def test_the_spoon_starts_in_the_fingers_and_the_gripper_moves_in_clock_time(driver: Driver) -> None:
     arm = driver.arm
+    held = arm.gripper()
+    assert held.result is GripResult.HOLDING and held.holding is ToolName.SPOON
+    assert abs(held.width - SPOON_GRIP_WIDTH) < 0.002
     await arm.enable()
 
     async def ticker() -> None:
@@ -142,10 +153,15 @@ async def test_gripper_opens_and_closes_as_clock_time_passes(driver: Driver) -> 
 
     ticking = asyncio.create_task(ticker())
     try:
-        await asyncio.wait_for(arm.set_gripper(0.0), timeout=60)
-        assert arm.gripper_width() < 0.002  # type: ignore[attr-defined]
-        await asyncio.wait_for(arm.set_gripper(0.06), timeout=60)
-        assert abs(arm.gripper_width() - 0.06) < 0.002  # type: ignore[attr-defined]
+        started = driver.clock.now()
+        opened = await asyncio.wait_for(arm.release(0.06), timeout=60)
+        assert opened.result is GripResult.EMPTY and opened.holding is None
+        assert abs(opened.width - 0.06) < 0.002
+        # 2 cm per finger at 0.2 m/s: at least 0.1 s of clock time, and well under the 2 s timeout.
+        assert 0.1 <= driver.clock.now() - started < 1.0
+        closed = await asyncio.wait_for(arm.grasp(), timeout=60)  # the spoon fell: nothing to close on
+        assert closed.result is GripResult.EMPTY and closed.width < 0.002
+        assert arm.gripper() == closed
     finally:
         ticking.cancel()
 

@@ -7,8 +7,7 @@ import pytest
 
 from feedd.drivers.protocol import DriverOptions, KinematicModel
 from sim import world
-from sim.driver import create_driver
-from sim.engine import SimEngine
+from sim.driver import create_driver, sim_handle
 from sim.ik import UnreachablePose, rotation_error, solve_pose
 from sim.kinematics import shared_kinematics
 from sim.scoop_demo import move_joints
@@ -75,8 +74,7 @@ async def test_kinematic_model_agrees_with_the_world_arm_to_a_tenth_of_a_millime
         DriverOptions(settings={"scene_camera": {"rate_hz": 0}, "spoon_camera": {"rate_hz": 0}})
     )
     try:
-        engine = driver.extras["engine"]
-        assert isinstance(engine, SimEngine)
+        engine = sim_handle(driver).engine
         await driver.arm.enable()
         model = driver.arm.kinematics
         rng = np.random.default_rng(3)

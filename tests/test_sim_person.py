@@ -10,8 +10,7 @@ from cv2 import data as cv2_data
 
 from feedd.drivers.protocol import Driver, DriverOptions
 from sim import world
-from sim.driver import create_driver
-from sim.engine import SimEngine
+from sim.driver import create_driver, sim_handle
 from sim.ik import solve_pose
 from sim.person import BiteWatcher, head_motion
 from sim.scene import SimWorld
@@ -137,8 +136,7 @@ async def _move_tool(driver: Driver, position: np.ndarray, duration: float) -> N
 async def test_the_bite_removes_the_grains_on_the_spoon_and_counts_them_as_eaten() -> None:
     driver = await create_driver(DriverOptions(settings=CAMERAS_OFF))
     try:
-        engine = driver.extras["engine"]
-        assert isinstance(engine, SimEngine)
+        engine = sim_handle(driver).engine
         truth = driver.truth
         assert truth is not None
         await driver.arm.enable()

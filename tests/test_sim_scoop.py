@@ -9,8 +9,7 @@ import pytest
 
 from feedd.drivers.protocol import DriverOptions
 from sim import world
-from sim.driver import create_driver
-from sim.engine import SimEngine
+from sim.driver import create_driver, sim_handle
 from sim.record_scoop_demo import CAMERAS_OFF, bowl_scoop_point
 from sim.scoop_demo import DEMO_FRAME, DEMO_PATH, KEYFRAMES, ScoopDemo, keyframe_pose, load_demo, replay_demo
 
@@ -58,8 +57,7 @@ def test_keyframes_interpolate_smoothly_between_their_poses() -> None:
 async def test_replaying_the_demo_at_a_fifth_of_its_speed_scoops_a_few_grams_of_rice() -> None:
     driver = await create_driver(DriverOptions(seed=0, settings={**CAMERAS_OFF, "food": "rice"}))
     try:
-        engine = driver.extras["engine"]
-        assert isinstance(engine, SimEngine)
+        engine = sim_handle(driver).engine
         assert driver.truth is not None
         await driver.arm.enable()
         bowl_before = await engine.run(lambda sim: sim.food.grams_in_bowl())

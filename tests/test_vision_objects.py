@@ -40,6 +40,7 @@ class Shot:
 async def _shoot() -> tuple[Frame, tuple[ObjectTruth, ...]]:
     settings = {
         "objects": "two_red_jars",
+        "cup": False,  # the drinking cup (sim/cup.py) has its own tests; its pour is mid-air at 0.3 s
         "grain_count": 40,  # the feeding bowl is out of this camera's view; fewer grains start faster
         "scene_camera": {"rate_hz": 0},
         "spoon_camera": {"rate_hz": 0},

@@ -12,17 +12,19 @@ from fastapi.responses import StreamingResponse
 
 from api.context import ApiContext, Context, Viewer
 from api.errors import ApiError, error_responses
-from api.frames import OverlayInputs, frame_jpeg
+from api.frames import frame_jpeg
 from feedd.drivers.protocol import Camera, Frame
 
 router = APIRouter(tags=["cameras"], responses=error_responses(401, 403, 404, 422))
 
-CameraName = Literal["scene", "spoon"]
+# scene: the person (mouth overlay); spoon: the spoon (mask and fill overlay); workspace: the table seen
+# from above (the object table's boxes are drawn by the dashboard, from status "objects").
+CameraName = Literal["scene", "spoon", "workspace"]
 BOUNDARY = "feedd-frame"
 # The stream polls for a new frame at most this often; the sim renders the scene at 5 Hz.
 STREAM_POLL_S = 0.05
 Overlay = Annotated[
-    bool, Query(description="Draw the mouth estimate (scene) or spoon mask and fill (spoon).")
+    bool, Query(description="Draw the mouth estimate (scene) or the spoon mask and fill (spoon).")
 ]
 
 
@@ -33,20 +35,8 @@ def _camera(ctx: ApiContext, name: str) -> Camera:
     return camera
 
 
-def overlay_inputs(ctx: ApiContext) -> OverlayInputs:
-    controller = ctx.daemon.controller
-    mouth, age = controller.mouth_estimate()
-    meal = controller.meal
-    return OverlayInputs(
-        mouth=mouth,
-        mouth_age_s=age,
-        spoon_cal=controller.spoon_cal,
-        spoon_check=meal.last_check if meal is not None else None,
-    )
-
-
 async def _jpeg(ctx: ApiContext, name: str, frame: Frame, overlay: bool) -> bytes:
-    inputs = overlay_inputs(ctx) if overlay else None
+    inputs = ctx.daemon.controller.camera_overlays() if overlay else None
     return await asyncio.to_thread(frame_jpeg, name, frame, inputs)
 
 

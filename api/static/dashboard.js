@@ -70,15 +70,21 @@
 
   // ---------------------------------------------------------------- commands
 
-  async function send(command) {
+  async function send(command, args) {
     say("");
     try {
-      const result = await api("POST", "/commands/" + command);
-      say(words(command) + ": done", true);
+      const body = args ? { args } : undefined;
+      const result = await api("POST", "/commands/" + command, body);
+      // "taken", not "done": the robot has started on it (the state says how far it got)
+      if (JOB_COMMANDS.has(command)) sayJob(words(command) + ": taken", true);
+      else say(words(command) + ": done", true);
       if (result && result.state_after) applyState({ state: result.state_after });
       scheduleStatus();
+      return true;
     } catch (err) {
-      say(words(command) + " was not taken: " + err.message);
+      if (JOB_COMMANDS.has(command)) sayJob(words(command) + " was not taken: " + err.message);
+      else say(words(command) + " was not taken: " + err.message);
+      return false;
     }
   }
 
@@ -86,9 +92,17 @@
     const names = {
       go: "Go", pause: "Pause", resume: "Resume", cancel: "Cancel", estop: "E-stop", reset: "Reset",
       start_meal: "Start meal", end_meal: "End meal", skip: "Skip", rescoop: "Scoop again",
-      resume_meal: "Resume meal",
+      resume_meal: "Resume meal", drink: "Drink", give: "Give", open: "Open the hand", less: "Tilt back",
     };
     return names[command] || command;
+  }
+
+  // The other jobs answer beside their own buttons too (the main message is far from them).
+  const JOB_COMMANDS = new Set(["drink", "give", "open", "less"]);
+  function sayJob(text, ok) {
+    const el = $("jobs-message");
+    el.textContent = text;
+    el.classList.toggle("ok", Boolean(ok));
   }
 
   function say(text, ok) {
@@ -177,6 +191,126 @@
     renderLock();
     renderResumable();
     renderSpeech();
+    renderFlows();
+  }
+
+  // ---------------------------------------------------------------- other jobs: drink, give, tools
+  // Each flow's part of the status is read only when it is there ("drink", "give", "objects"), so a
+  // daemon without a flow shows nothing of it rather than breaking.
+
+  const spaced = (text) => capital(String(text || "").replace(/_/g, " "));
+  const number = (value, digits) => (value == null || !isFinite(Number(value)) ? "?" : Number(value).toFixed(digits));
+
+  function sipMl(sip) {
+    return typeof sip === "number" ? { ml: sip, spilled: null } : { ml: sip && sip.ml, spilled: sip && sip.spilled_ml };
+  }
+
+  // A flow's sub-task may lead with its number ("4 tilt"): "Step 4: tilt" (0: getting ready).
+  function stepWords(text) {
+    const m = /^(\d+)\s+(.*)$/.exec(String(text || ""));
+    if (!m) return spaced(text);
+    return m[1] === "0" ? `Getting ready: ${m[2]}` : `Step ${m[1]}: ${m[2]}`;
+  }
+
+  function renderFlows() {
+    // A flow publishes its dict whether it runs or not: it is shown while it runs, or has a result.
+    const drink = status.drink;
+    const drinking = Boolean(drink && drink.sub_task);
+    const showDrink = Boolean(drink && (drinking || (drink.sips || []).length));
+    const give = status.give;
+    const showGive = Boolean(give && give.stage);
+    const giving = showGive && !give.result; // a finished give keeps its stage and says its result
+    const flow = status.flow || (drinking ? "drink" : giving ? "give" : null);
+    $("flow-line").textContent = flow && flow !== "feed" ? `Running now: ${spaced(flow)}` : "";
+    $("drink-box").hidden = !showDrink;
+    if (showDrink) {
+      $("drink-step").textContent = drinking ? stepWords(drink.sub_task) : "last drink";
+      $("btn-less").hidden = !(drinking && Number(drink.tilt_deg) > 0); // Go tilts on; this tilts back
+      const max = Number(drink.tilt_max_deg) || 0;
+      const tilt = Number(drink.tilt_deg) || 0;
+      $("drink-tilt").max = max > 0 ? max : 1;
+      $("drink-tilt").value = Math.max(0, tilt);
+      $("drink-tilt-words").textContent = `${number(tilt, 0)}° of ${max > 0 ? number(max, 0) : "?"}°`;
+      const sips = (drink.sips || []).map(sipMl);
+      const spilled = sips.reduce((sum, s) => sum + (Number(s.spilled) || 0), 0);
+      $("drink-sips").textContent = sips.length
+        ? `${sips.length} sip(s): ` + sips.map((s) => `${number(s.ml, 1)} ml`).join(", ") +
+          (spilled > 0 ? ` (${spilled.toFixed(1)} ml spilled)` : "")
+        : "No sip yet.";
+    }
+    $("give-box").hidden = !showGive;
+    if (showGive) {
+      const what = give.object ? ` · ${give.object}` : "";
+      const why = give.reason ? ` · ${give.reason}` : "";
+      $("give-step").textContent = giving ? spaced(give.stage) + what
+        : `last give: ${give.handed_over ? "handed over" : spaced(give.result).toLowerCase()}${what}${why}`;
+    }
+    // "Open" only while the give flow waits for it (the gripper releases nothing otherwise).
+    const waitsForOpen = Boolean(give) &&
+      (/open/i.test(give.stage || "") || (Boolean(give.holding) && /\bopen\b/i.test(status.waiting_for || "")));
+    $("btn-open").hidden = !waitsForOpen;
+    drawObjects();
+  }
+
+  const objectId = (obj) => (obj.id != null ? obj.id : obj.object_id != null ? obj.object_id : obj.name);
+
+  function drawObjects() {
+    const overlay = $("objects-overlay");
+    const img = $("workspace-img");
+    const objects = (status && Array.isArray(status.objects)) ? status.objects : [];
+    const width = img.naturalWidth || 640;
+    const height = img.naturalHeight || 480;
+    overlay.setAttribute("viewBox", `0 0 ${width} ${height}`);
+    overlay.setAttribute("preserveAspectRatio", "none");
+    overlay.replaceChildren();
+    const named = [];
+    objects.forEach((obj) => {
+      const box = obj.bbox_px;
+      if (!Array.isArray(box) || box.length !== 4 || !box.every((v) => isFinite(Number(v)))) return;
+      const [x, y, w, h] = box.map(Number);
+      const name = obj.name || obj.kind || "object";
+      named.push(obj.side ? `${name} (${obj.side})` : name);
+      const rect = svg("rect", { class: "object-box", x, y, width: w, height: h, tabindex: "0", role: "button",
+        "data-object": String(objectId(obj)), "aria-label": `Give the ${name}` }, overlay);
+      svg("title", {}, rect).textContent = `Tap to have the ${name} given`;
+      const label = svg("text", { class: "object-name", x: x + 2, y: Math.max(14, y - 4),
+        "font-size": Math.max(11, Math.round(height / 30)) }, overlay);
+      label.textContent = name;
+      const pick = () => {
+        overlay.querySelectorAll(".object-box").forEach((r) => r.classList.remove("picked"));
+        rect.classList.add("picked");
+        send("give", { object_id: objectId(obj) });
+      };
+      rect.addEventListener("click", pick);
+      rect.addEventListener("keydown", (e) => { if (e.key === "Enter" || e.key === " ") { e.preventDefault(); pick(); } });
+    });
+    $("objects-line").textContent = named.length
+      ? `Table: ${named.join(", ")}. Tap one to have it given.` : "Table: no objects seen yet";
+  }
+
+  $("give-form").addEventListener("submit", async (e) => {
+    e.preventDefault();
+    const description = $("give-text").value.trim();
+    if (!description) { $("give-text").focus(); return; }
+    if (await send("give", { description })) $("give-text").value = "";
+  });
+
+  $("btn-calibrate").addEventListener("click", async () => {
+    sayJob("Calibrating the camera…", true);
+    try {
+      const answer = (await api("POST", "/calibration/camera")) || {};
+      const figures = Object.entries(answer).filter(([, v]) => typeof v === "number")
+        .slice(0, 4).map(([k, v]) => `${k.replace(/_/g, " ")} ${v.toFixed(4)}`);
+      sayJob("Camera calibrated" + (figures.length ? ": " + figures.join(", ") : ""), true);
+    } catch (err) {
+      sayJob("Calibrate camera: " + err.message);
+    }
+  });
+
+  function onTool(data) {
+    const what = [data.tool, data.action, data.result].filter((v) => typeof v === "string" && v);
+    $("tool-line").textContent = "Tool change: " + (what.length ? what.map(spaced).join(" · ").toLowerCase()
+      : Object.entries(data).filter(([, v]) => typeof v === "string").map(([k, v]) => `${k} ${v}`).join(", "));
   }
 
   // A meal the daemon found interrupted (a crash, a power cut): offered, never resumed by itself.
@@ -282,6 +416,28 @@
     $("spoon-img").src = withToken(`${API}/cameras/spoon/stream?overlay=true&t=${stamp}`);
   }
 
+  // The workspace camera only where the robot has one (a robot without shows no empty picture).
+  function startWorkspaceStream() {
+    const cameras = (status && status.health && status.health.cameras) || {};
+    const has = Object.prototype.hasOwnProperty.call(cameras, "workspace");
+    document.querySelector(".workspace").hidden = !has;
+    if (has) {
+      $("workspace-img").src = withToken(`${API}/cameras/workspace/stream?t=${Date.now()}`);
+      checkWorkspaceFrame();
+    }
+  }
+
+  // The workspace camera is off unless a flow looks at the table: say so rather than show a black box.
+  async function checkWorkspaceFrame() {
+    try {
+      const response = await fetch(withToken(`${API}/cameras/workspace/latest.jpg`), { method: "GET", headers: authHeaders(false) });
+      $("workspace-note").hidden = response.ok;
+    } catch (err) {
+      $("workspace-note").hidden = false;
+    }
+  }
+  $("workspace-img").addEventListener("load", () => drawObjects());
+
   function onPerception(data) {
     if (data.sensor === "spoon") {
       const verdict = data.empty ? "empty" : data.enough ? "enough food" : "too little food";
@@ -289,6 +445,9 @@
       $("spoon-line").textContent = `${fill}about ${Number(data.estimated_grams).toFixed(1)} g: ${verdict}`;
     } else if (data.sensor === "scene" && !data.found) {
       $("mouth-line").textContent = "no face in view";
+    } else if (data.sensor === "workspace") {
+      $("workspace-note").hidden = true; // a frame was seen; the status brings its objects
+      scheduleStatus();
     }
   }
 
@@ -358,6 +517,43 @@
     drawChart();
   }
 
+  // Sips and hand-overs of every flow, each with the command that asked for it (its source and id).
+  async function loadResults() {
+    try {
+      const [sips, handovers] = await Promise.all([api("GET", "/sips?limit=10"), api("GET", "/handovers?limit=10")]);
+      const rows = sips.items.map((r) => ({ r, sip: true })).concat(handovers.items.map((r) => ({ r, sip: false })))
+        .sort((a, b) => b.r.wall_time - a.r.wall_time).slice(0, 12);
+      const body = $("results-body");
+      body.replaceChildren();
+      rows.forEach(({ r, sip }) => {
+        const tr = document.createElement("tr");
+        tr.className = sip ? "sip-row" : "handover-row";
+        const when = new Date(r.wall_time * 1000).toLocaleTimeString();
+        const which = sip ? `${number(r.ml, 1)} ml` : (r.object || r.name || "?");
+        const success = r.success != null ? r.success : r.handed_over;
+        const result = sip ? (r.result === "cancelled" ? "cancelled, " : "") + `${number(r.spilled_ml, 1)} ml spilled`
+          : success === true ? "handed over"
+            : spaced(r.result || "not handed over") + (r.reason ? `: ${r.reason}` : "");
+        const asked = (r.source || "?") + (r.command_id != null ? ` (command ${r.command_id})` : "");
+        [when, sip ? "Sip" : "Hand-over", which, result, asked].forEach((text) => {
+          const td = document.createElement("td");
+          td.textContent = text;
+          tr.appendChild(td);
+        });
+        body.appendChild(tr);
+      });
+      $("results-empty").hidden = rows.length > 0;
+    } catch (err) {
+      if (err.status !== 401) console.warn("results", err);
+    }
+  }
+
+  let resultsTimer = null;
+  function scheduleResults() {
+    clearTimeout(resultsTimer);
+    resultsTimer = setTimeout(loadResults, 500); // the log writes on its own thread; give it a moment
+  }
+
   async function loadHistory() {
     try {
       const page = await api("GET", "/meals?limit=8");
@@ -419,7 +615,9 @@
     stand_off_m: "Stand-off in front of the face (m)", speed_far_mps: "Speed away from the face (m/s)",
     speed_near_mps: "Speed at the face (m/s)", near_face_m: "Slow down within (m)",
     scoop_policy: "Where to scoop", scoop_speed_factor: "Scoop replay speed (× demo)",
-    bite_timeout_s: "Bite timeout (s)",
+    bite_timeout_s: "Bite timeout (s)", spoon_tilt: "Spoon tilt at the mouth",
+    spoon_tilt_after_s: "Tilt the spoon after (s)", spoon_tilt_deg: "Spoon tilt (degrees)",
+    drink_tilt_step_deg: "Cup tilt per go (degrees)", drink_tilt_max_deg: "Cup tilt at most (degrees)",
   };
 
   function resolve(schema, node) {
@@ -602,7 +800,9 @@
     const spoon = frame.last && frame.last.perception;
     if (spoon && spoon.data.sensor === "spoon") onPerception(spoon.data);
     if (status.meal) loadMeal(status.meal.meal_id, true);
+    startWorkspaceStream();
     loadHistory();
+    loadResults();
     loadProfiles();
   }
 
@@ -624,6 +824,8 @@
       case "settings": settings = data.settings; fillSettings(); scheduleStatus(); break;
       case "fault": scheduleStatus(); break;
       case "speech": scheduleStatus(); break;
+      case "sip": case "handover": scheduleStatus(); scheduleResults(); break;
+      case "tool": onTool(data); scheduleStatus(); break;
       default: break;
     }
   }

@@ -13,13 +13,23 @@ them, e.g. from its own pytest::
 
 from __future__ import annotations
 
+import asyncio
 import math
 import time
 from collections.abc import Awaitable, Callable
 
 import numpy as np
 
-from feedd.drivers.protocol import Driver, DriverHalted, FloatArray, Frame, Health, KinematicModel
+from feedd.drivers.protocol import (
+    Driver,
+    DriverHalted,
+    FloatArray,
+    Frame,
+    GripperState,
+    GripResult,
+    Health,
+    KinematicModel,
+)
 
 Check = Callable[[Driver], Awaitable[None]]
 
@@ -323,6 +333,61 @@ def _paced_wall_clock(moved: float, dt: float) -> bool:
     return dt - 1e-6 <= moved <= dt + 0.05
 
 
+async def _while_ticking(driver: Driver, call: Awaitable[GripperState], seconds: float = 5.0) -> GripperState:
+    """Await a gripper call while the clock advances (the fingers move in clock time)."""
+    task = asyncio.ensure_future(call)
+    for _ in range(round(seconds / TICK)):
+        if task.done():
+            break
+        await driver.clock.advance(TICK)
+    if not task.done():
+        task.cancel()
+        _fail(f"the gripper call did not finish within {seconds} s of clock time")
+    return task.result()
+
+
+def _check_gripper_state(state: object, what: str) -> GripperState:
+    if not isinstance(state, GripperState):
+        _fail(f"{what} must return a GripperState, got {state!r}")
+    assert isinstance(state, GripperState)
+    if not isinstance(state.result, GripResult):
+        _fail(f"{what}: result must be a GripResult, got {state.result!r}")
+    if not math.isfinite(state.width) or state.width < 0:
+        _fail(f"{what}: width must be a finite opening >= 0 m, got {state.width!r}")
+    return state
+
+
+async def check_gripper(driver: Driver) -> None:
+    """gripper() reports a GripperState. Holding a tool (a spoon in its grasp), grasp() again keeps it
+    (HOLDING, width > 0) and nothing is let go; with empty fingers, grasp() closes on nothing (EMPTY,
+    width near 0) and release() opens them (EMPTY, width near the request). While halted, a gripper
+    call reports FAILED and changes nothing."""
+    arm = driver.arm
+    before = _check_gripper_state(arm.gripper(), "gripper()")
+    if before.result is GripResult.HOLDING:
+        again = _check_gripper_state(await _while_ticking(driver, arm.grasp()), "grasp() while holding")
+        if again.result is not GripResult.HOLDING or again.width <= 0:
+            _fail(f"grasp() while holding {before.holding} reported {again.result} width {again.width:.4f}")
+    else:
+        opened = _check_gripper_state(await _while_ticking(driver, arm.release(0.06)), "release(0.06)")
+        if opened.result is not GripResult.EMPTY or abs(opened.width - 0.06) > 0.005:
+            _fail(f"release(0.06) reported {opened.result} at width {opened.width:.4f} m")
+        closed = _check_gripper_state(await _while_ticking(driver, arm.grasp()), "grasp() on nothing")
+        if closed.result is not GripResult.EMPTY or closed.width > 0.005:
+            _fail(
+                f"grasp() on nothing reported {closed.result} at width {closed.width:.4f} m, expected EMPTY"
+            )
+    arm.halt()
+    try:
+        refused = _check_gripper_state(await _while_ticking(driver, arm.release()), "release() while halted")
+        if refused.result is not GripResult.FAILED:
+            _fail(f"release() while halted reported {refused.result}, expected FAILED")
+        if arm.gripper().holding != before.holding:
+            _fail("release() while halted let go of what the gripper held")
+    finally:
+        await arm.enable()
+
+
 CHECKS: tuple[Check, ...] = (
     check_clock,
     check_connect_enable,
@@ -332,6 +397,7 @@ CHECKS: tuple[Check, ...] = (
     check_small_motion,
     check_halt,
     check_watchdog,
+    check_gripper,
     check_cameras,
 )
 

@@ -7,6 +7,7 @@ reasons), for the code outside the runtime that needs to name states: the CLI, t
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any
 
@@ -14,21 +15,19 @@ from feedd.commands import CommandKind
 from feedd.config import Config
 from feedd.drivers.protocol import Driver
 from feedd.events import EventBus
-from feedd.flows import feed
+from feedd.flows import drink, feed, give
 from feedd.flows.feed import MealRun
 from feedd.runtime import machine
 from feedd.runtime.context import Flow
 from feedd.runtime.runtime import Runtime
 from feedd.store.records import ResumableMeal
-from feedd.vision.spoon import SpoonCalibration
+from feedd.vision.mouth import MouthEstimate
+from feedd.vision.spoon import SpoonCalibration, SpoonCheck
 
-FLOWS: tuple[type[Flow], ...] = (feed.FLOW,)
+FLOWS: tuple[type[Flow], ...] = (feed.FLOW, give.FLOW, drink.FLOW)
 
 # Commands of flows that are not built yet: refused in every state, with this reason.
 NOT_YET: Mapping[CommandKind, str] = {
-    CommandKind.DRINK: "the drinking flow is not available yet",
-    CommandKind.GIVE: "the give-an-object flow is not available yet",
-    CommandKind.OPEN: "there is nothing in the gripper to release (the give flow is not available yet)",
     CommandKind.SELECT: "there is only one bowl on this table",
 }
 
@@ -72,3 +71,26 @@ class MealController(Runtime):
     @property
     def resumable(self) -> ResumableMeal | None:
         return self.feed.resumable
+
+    def camera_overlays(self) -> CameraOverlays:
+        """What the dashboard draws on the camera images, as a snapshot taken on the event loop (the
+        flows are not thread-safe; the drawing runs in a thread). The API's only way to the perception."""
+        mouth, age = self.mouth_estimate()
+        meal = self.feed.meal
+        return CameraOverlays(
+            mouth=mouth,
+            mouth_age_s=age,
+            spoon_cal=self.feed.spoon_cal,
+            spoon_check=meal.last_check if meal is not None else None,
+        )
+
+
+@dataclass(frozen=True)
+class CameraOverlays:
+    """The inputs of the camera overlays: the mouth estimate and its age, the spoon's calibration and
+    its last check."""
+
+    mouth: MouthEstimate | None = None
+    mouth_age_s: float | None = None
+    spoon_cal: SpoonCalibration | None = None
+    spoon_check: SpoonCheck | None = None

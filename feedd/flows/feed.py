@@ -8,6 +8,7 @@ per delivered (or abandoned) bite.
 
 from __future__ import annotations
 
+import math
 import uuid
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -16,16 +17,19 @@ from typing import Any, ClassVar
 import numpy as np
 
 from feedd.commands import Command, CommandKind
-from feedd.config import Autonomy
-from feedd.drivers.protocol import Arm, FloatArray, GroundTruth
+from feedd.config import Autonomy, SpoonTilt
+from feedd.drivers.protocol import Arm, FloatArray, GroundTruth, ToolName
 from feedd.errors import SafetyFault
 from feedd.events import EventKind
-from feedd.motion.delivery import DeliveryGeometry, pose_in_front, tracking_goal
+from feedd.flows.tools import holding, take_spoon
+from feedd.motion.delivery import DeliveryGeometry, pose_in_front, tilt_goal, tracking_goal
 from feedd.motion.limits import SpeedProfile
 from feedd.motion.motion import GoalProvider, MotionResult, MotionStep, fixed_goal
+from feedd.motion.rotations import angle_between
 from feedd.motion.scoop import ScoopDemo, ScoopPointPolicy, ScoopReplay, choose_scoop_point, load_scoop_demo
 from feedd.runtime.context import Flow, FlowContext, FlowResult, Outcome, Step
 from feedd.runtime.machine import Core, StateSpec, Transition, transition
+from feedd.scene.resolve import food_refusal
 from feedd.store.records import ResumableMeal
 from feedd.vision.mouth import MouthEstimate
 from feedd.vision.spoon import (
@@ -39,6 +43,7 @@ from feedd.vision.spoon import (
 
 # The first motion from an unknown pose: near the face it crawls (a person may be right there).
 RECOVERY_NEAR_MPS = 0.03
+TILT_RATE_DPS = 8.0  # the spoon tilts this slowly at the mouth, degrees per second
 
 
 class FeedState(StrEnum):
@@ -48,6 +53,7 @@ class FeedState(StrEnum):
     TO_STANDOFF = "to_standoff"
     APPROACHING = "approaching"
     WAITING_BITE = "waiting_bite"
+    TILTING_SPOON = "tilting_spoon"
     RETREATING = "retreating"
 
 
@@ -68,6 +74,7 @@ STATES: tuple[StateSpec, ...] = (
         cancel_to=_BACK,
         waits_for="the bite (or go to take the spoon back)",
     ),
+    StateSpec(S.TILTING_SPOON, "tilting the spoon at the mouth", moving=True, cancel_to=_BACK),
     # the retreat always finishes: cancel is refused there
     StateSpec(S.RETREATING, "moving the spoon back", moving=True, gated=True),
 )
@@ -224,6 +231,11 @@ class FeedFlow(Flow):
         # A go that came while the spoon calibration after Start meal ran: taken when it ends.
         self._calibrating_for_start = False
         self.pending_go = False
+        # The spoon tilt at the mouth: once per bite; the wait for the bite goes on after it.
+        self.tilted = False
+        self._bite_deadline: float | None = None
+        self._tilt_from: FloatArray = np.eye(4)
+        self._arrived: tuple[FloatArray | None, dict[str, Any]] = (None, {})
 
     # ------------------------------------------------------------------ declarations
 
@@ -242,6 +254,8 @@ class FeedFlow(Flow):
                 "go", Core.IDLE, S.CALIBRATING, lambda: self.meal is not None and self.spoon_cal is None
             ),
             transition("go", Core.IDLE, S.ACQUIRING, meal_open),
+            # spoon_tilt = on_go: the first go at the mouth tilts the spoon, the next takes it back
+            transition("go", S.WAITING_BITE, S.TILTING_SPOON, self._tilt_on_go),
             transition("go", S.WAITING_BITE, S.RETREATING),
             transition("skip", [Core.AWAITING_GO, S.WAITING_BITE], S.RETREATING),
             transition(
@@ -262,6 +276,8 @@ class FeedFlow(Flow):
             transition("at_standoff", S.TO_STANDOFF, S.APPROACHING),
             transition("at_mouth", S.APPROACHING, S.WAITING_BITE),
             transition("bite_done", S.WAITING_BITE, S.RETREATING),
+            transition("tilt", S.WAITING_BITE, S.TILTING_SPOON),
+            transition("tilted", S.TILTING_SPOON, S.WAITING_BITE),
             transition("face_lost", [S.TO_STANDOFF, S.APPROACHING], S.RETREATING),
             transition("retreated", S.RETREATING, Core.IDLE),
         ]
@@ -274,6 +290,7 @@ class FeedFlow(Flow):
             S.TO_STANDOFF: self._to_standoff,
             S.APPROACHING: self._approach,
             S.WAITING_BITE: self._wait_bite,
+            S.TILTING_SPOON: self._tilt,
             S.RETREATING: self._retreat,
         }
         return steps.get(state)
@@ -285,15 +302,13 @@ class FeedFlow(Flow):
     def prepare(self, command: Command) -> CommandKind | Outcome | None:
         kind = command.kind
         if kind in (CommandKind.MORE, CommandKind.LESS):
+            if self.ctx.state not in {*(spec.state for spec in STATES), *Core}:
+                return None  # another flow's state (the drink's "less" tilts the cup back): its command
             return self._bite_size(kind)
         if kind is CommandKind.FEED:
             food = command.args.get("food")
             if food is not None and food != self.config_food:
-                return (
-                    False,
-                    f"there is no {food} on this table (the bowl holds {self.config_food})",
-                    "not_available",
-                )
+                return False, food_refusal(str(food), self.config_food), "not_available"
             kind = CommandKind.START_MEAL if self.meal is None else CommandKind.GO
         if kind is CommandKind.GO and self._calibrating_for_start and self.ctx.state is S.CALIBRATING:
             self.pending_go = True
@@ -320,6 +335,8 @@ class FeedFlow(Flow):
             self._open_meal()
         elif trigger == "resume_meal":
             self._open_meal(resume=self.resumable)
+        if trigger == "at_mouth":
+            self.tilted, self._bite_deadline = False, None
         self._bite_after_calibration = trigger == "go" and after is S.CALIBRATING
         self._calibrating_for_start = trigger in ("start_meal", "resume_meal") and after is S.CALIBRATING
         if after is not S.CALIBRATING:
@@ -342,6 +359,8 @@ class FeedFlow(Flow):
         )
 
     def waiting_for(self, state: StrEnum) -> str | None:
+        if state is S.WAITING_BITE and self._tilt_on_go():
+            return "the bite (or go to tilt the spoon)"
         if state is not Core.IDLE:
             return None
         if self.meal is None:
@@ -472,6 +491,8 @@ class FeedFlow(Flow):
         ctx = self.ctx
         if ctx.displaced:
             await self._back_off_home()
+        if holding(ctx).holding is not ToolName.SPOON:  # another flow left it in its holder
+            await take_spoon(ctx)
         poses = ctx.config.poses
         calibration = fixed_goal(poses.spoon_calibration, poses.spoon_calibration_quaternion)
         await self._go_checked("to_calibration", calibration)
@@ -495,6 +516,8 @@ class FeedFlow(Flow):
     async def _acquire(self) -> None:
         ctx = self.ctx
         meal = self._require_meal()
+        if holding(ctx).holding is not ToolName.SPOON:
+            await take_spoon(ctx)
         if self._new_bite:
             self._begin_bite(meal)
         meal.attempt += 1
@@ -613,17 +636,27 @@ class FeedFlow(Flow):
         else:
             raise SafetyFault(f"approach: {step.result}")
 
+    def _tilt_on_go(self) -> bool:
+        return self.ctx.settings.spoon_tilt is SpoonTilt.ON_GO and not self.tilted
+
     async def _wait_bite(self) -> None:
         ctx = self.ctx
         meal = self._require_meal()
         ctx.set_camera("spoon", ctx.config.vision.spoon_rate_hz)
-        deadline = ctx.now() + ctx.settings.bite_timeout_s
+        if self._bite_deadline is None:  # just arrived (not back from the tilt)
+            self._bite_deadline = ctx.now() + ctx.settings.bite_timeout_s
+            arrived_with, _ = ctx.mouth_estimate()
+            arrival = None if arrived_with is None else arrived_with.position
+            self._arrived = (arrival, self.probe.at_mouth_fields(arrival) if self.probe else {})
+        deadline = self._bite_deadline
+        tilt_at = deadline - ctx.settings.bite_timeout_s + ctx.settings.spoon_tilt_after_s
+        fields = self._arrived[1]
         result = "timeout"
-        arrived_with, _ = ctx.mouth_estimate()
-        arrival = None if arrived_with is None else arrived_with.position
-        fields = self.probe.at_mouth_fields(arrival) if self.probe else {}
         empty_in_a_row = 0
         while ctx.now() < deadline:
+            if ctx.settings.spoon_tilt is SpoonTilt.AFTER and not self.tilted and ctx.now() >= tilt_at:
+                await ctx.fire("tilt")
+                return
             check = await self._spoon_check()
             # Two empty checks in a row: one frame with the spoon half out of view is not a bite.
             empty_in_a_row = empty_in_a_row + 1 if check.empty else 0
@@ -631,6 +664,7 @@ class FeedFlow(Flow):
                 result = "taken"
                 break
         ctx.set_camera("spoon", 0.0)
+        self._bite_deadline = None
         est, _ = ctx.mouth_estimate()
         if self.probe is not None:
             fields = {**fields, **self.probe.bite_fields()}
@@ -642,6 +676,34 @@ class FeedFlow(Flow):
         self._publish_bite(meal, result, grams, est, fields)
         self._new_bite = True
         await ctx.next("bite_done", S.RETREATING)
+
+    async def _tilt(self) -> None:
+        """Tip the spoon forward about its tip, slowly (for people who cannot take food off a level
+        spoon); then the wait for the bite goes on where it was. The retreat levels the spoon again."""
+        ctx = self.ctx
+        pose = ctx.kin.tool_pose(ctx.joint_positions())
+        if not self.tilted:  # resumed after a pause: go on from the level pose it started at
+            self.tilted = True
+            self._tilt_from = pose
+        start = self._tilt_from
+        rate = math.radians(TILT_RATE_DPS)
+        angle = math.radians(ctx.settings.spoon_tilt_deg)
+        done = min(angle, angle_between(start[:3, :3], pose[:3, :3]))
+        goal = tilt_goal(start[:3, 3], start[:3, :3], angle, rate, ctx.now() - done / rate)
+        speed = SpeedProfile(
+            far_speed=ctx.settings.speed_near_mps,
+            near_speed=ctx.settings.speed_near_mps,
+            far_distance=ctx.settings.near_face_m,
+            angular_speed=rate * 1.5,  # a little above the ramp so the spoon keeps up with it
+        )
+        ends = ctx.now() + (angle - done) / rate
+        while True:
+            step = await self._move("tilt", goal, speed=speed)
+            if step.result is not MotionResult.REACHED:
+                raise SafetyFault(f"tilt: {step.result}")
+            if ctx.now() >= ends:
+                break
+        await ctx.fire("tilted")
 
     def _publish_bite(
         self,

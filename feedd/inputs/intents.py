@@ -22,7 +22,7 @@ from enum import StrEnum
 from typing import Any
 
 from feedd.commands import Command, CommandKind, CommandSource
-from feedd.inputs.object_reference import ObjectDescription, Unclear, describe, resolve
+from feedd.inputs.object_reference import ObjectDescription, Unclear, describe
 from feedd.inputs.scene import SceneObject
 
 
@@ -106,7 +106,9 @@ NO_PHRASES = ("no", "no thanks", "no thank you", "cancel", "cancel that", "stop"
 _TAKES: dict[CommandKind, tuple[frozenset[str], str]] = {
     CommandKind.FEED: (frozenset({"food"}), "I can only feed you food"),
     CommandKind.DRINK: (frozenset({"cup"}), "I can only give you a drink from a cup"),
-    CommandKind.GIVE: (frozenset({"object", "cup"}), "food is fed, not handed over: say 'feed me'"),
+    # Food that can be held (an apple, bread) is handed over too, as the speech paper does ("give me a
+    # slice of apple"); what is in a bowl is fed (the flow says so: it knows where the bowls are).
+    CommandKind.GIVE: (frozenset({"object", "cup", "food"}), "I can hand over only what I can hold"),
 }
 
 _CONTRACTIONS = {
@@ -240,35 +242,49 @@ def interpret(
     min_lateral_separation_m: float,
     extra_args: dict[str, Any] | None = None,
 ) -> Command | NotUnderstood:
-    """A transcript as a speech command with its object resolved, or what was not understood."""
+    """A transcript as a speech command, or what was not understood.
+
+    The object a description names is decided by the flow when it takes the command, against the
+    object table as it is then (feedd.scene.resolve): the words travel as ``args["description"]``.
+    When the speech side is given a scene of its own (a phone app's list of what is on the table),
+    the description is also resolved against it here, with the same resolver, so a request for
+    something that is not there is refused before it is read back."""
     intent = parse_transcript(text)
     if isinstance(intent, NotUnderstood):
         return intent
     args: dict[str, Any] = {"transcript": intent.transcript} | (extra_args or {})
-    if intent.description is not None:
-        target = resolve(
-            intent.description,
-            scene,
-            person_facing=person_facing,
-            min_lateral_separation_m=min_lateral_separation_m,
+    if intent.description is None:
+        return Command(intent.kind, CommandSource.SPEECH, args)
+    args["description"] = intent.description.text
+    if not scene:
+        if intent.kind is CommandKind.FEED and intent.description.nouns:
+            args["food"] = " ".join(intent.description.nouns)
+        return Command(intent.kind, CommandSource.SPEECH, args)
+    # Imported here: feedd.scene builds on feedd.inputs.scene, which this package exports.
+    from feedd.scene.resolve import Refusal, resolve
+    from feedd.scene.table import from_spoken
+
+    chosen = resolve(
+        intent.description,
+        from_spoken(scene, person_facing),
+        now=0.0,
+        person_facing=person_facing,
+        min_lateral_separation_m=min_lateral_separation_m,
+    )
+    if isinstance(chosen, Refusal):
+        unknown = intent.description.nouns if chosen.code == "not_seen" else ()
+        return NotUnderstood(intent.transcript, chosen.reason, unknown, code="object_unclear")
+    target = scene[chosen.id]
+    takes = _TAKES.get(intent.kind)
+    if takes is not None and target.kind not in takes[0]:
+        return NotUnderstood(
+            intent.transcript,
+            f"{takes[1]}; {target.spoken()} is {'food' if target.kind == 'food' else 'not food'}"
+            if intent.kind is not CommandKind.DRINK
+            else f"{takes[1]}; {target.spoken()} is not a cup",
+            (target.name,),
+            code="wrong_object",
         )
-        if isinstance(target, Unclear):
-            return NotUnderstood(intent.transcript, target.reason, target.unknown, code="object_unclear")
-        takes = _TAKES.get(intent.kind)
-        if takes is not None and target.kind not in takes[0]:
-            return NotUnderstood(
-                intent.transcript,
-                f"{takes[1]}; {target.spoken()} is {'food' if target.kind == 'food' else 'not food'}"
-                if intent.kind is not CommandKind.DRINK
-                else f"{takes[1]}; {target.spoken()} is not a cup",
-                (target.name,),
-                code="wrong_object",
-            )
-        key = "food" if intent.kind is CommandKind.FEED else "object"
-        args |= {
-            key: target.name,
-            "colour": target.colour,
-            "position": list(target.position),
-            "description": intent.description.text,
-        }
+    key = "food" if intent.kind is CommandKind.FEED else "object"
+    args |= {key: target.name, "colour": target.colour, "position": list(target.position)}
     return Command(intent.kind, CommandSource.SPEECH, args)

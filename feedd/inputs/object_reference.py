@@ -3,8 +3,8 @@
 The speech paper extracts "the medicine jar on the left" from "please give me the medicine jar on
 the left" with an extractive question-answering model. Here the command phrase in front is known
 (feedd.inputs.intents strips it), so the rest of the sentence is the description; this module splits
-it into nouns, a colour and a side and resolves it against the scene. It never guesses: no match, or
-more than one that the description cannot tell apart, is a refusal that says why.
+it into nouns, a colour and a side. Which object it means is decided against the object table when
+the command is taken (feedd.scene.resolve), never when the words were parsed.
 """
 
 from __future__ import annotations
@@ -12,8 +12,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
-
-from feedd.inputs.scene import SceneObject, lateral_offsets
 
 Side = Literal["left", "right"]
 
@@ -85,59 +83,6 @@ def describe(words: Sequence[str]) -> ObjectDescription | Unclear:
         colour=colours[0] if colours else None,
         side=sides[0] if sides else None,
     )
-
-
-def resolve(
-    description: ObjectDescription,
-    scene: Sequence[SceneObject],
-    *,
-    person_facing: Sequence[float],
-    min_lateral_separation_m: float,
-) -> SceneObject | Unclear:
-    if description.is_empty:
-        return Unclear("which object? Say its name, colour or side")
-    if not scene:
-        return Unclear(f"I do not see any objects, so not {description.text}")
-    candidates = [o for o in scene if _matches(description, o)]
-    if not candidates:
-        return Unclear(f"I do not see {description.text}; I see {_listing(scene)}", description.nouns)
-    if description.side is None:
-        if len(candidates) == 1:
-            return candidates[0]
-        return Unclear(f"which one? I see {_listing(candidates)}")
-    offsets = lateral_offsets(candidates, person_facing)
-    sign = -1.0 if description.side == "left" else 1.0
-    order = sorted(range(len(candidates)), key=lambda i: sign * offsets[i], reverse=True)
-    chosen = candidates[order[0]]
-    if len(candidates) > 1:
-        gap = sign * (offsets[order[0]] - offsets[order[1]])
-        if gap < min_lateral_separation_m:
-            return Unclear(f"I cannot tell which is further {description.side}: {_listing(candidates)}")
-        return chosen
-    others = [o for o in scene if o is not chosen]
-    if others:
-        # A lone match must really be on the side that was said, relative to the rest of the scene.
-        everything = lateral_offsets(scene, person_facing)
-        centre = float(everything.mean())
-        if sign * (offsets[0] - centre) < min_lateral_separation_m / 2:
-            other_side = "right" if description.side == "left" else "left"
-            return Unclear(f"{chosen.spoken()} is not on your {description.side}; it is on your {other_side}")
-    return chosen
-
-
-def _matches(description: ObjectDescription, obj: SceneObject) -> bool:
-    if description.colour is not None and obj.colour != description.colour:
-        return False
-    words = set(obj.words)
-    return all(noun in words or _singular(noun) in words for noun in description.nouns)
-
-
-def _singular(word: str) -> str:
-    return word[:-1] if word.endswith("s") and len(word) > 3 else word
-
-
-def _listing(objects: Sequence[SceneObject]) -> str:
-    return ", ".join(o.spoken() for o in objects)
 
 
 def _take_side_phrases(tokens: list[str], sides: list[Side]) -> list[str]:

@@ -231,6 +231,13 @@ class SpeechInput:
     def scene(self) -> list[SceneObject]:
         return scene_from(self._scene())
 
+    def hearable(self) -> list[SceneObject]:
+        """The objects the grammar offers: the given scene, else every name and colour the workspace
+        camera can tell (its table is resolved later, by the flow, when it takes the command)."""
+        from feedd.scene.table import VOCABULARY  # feedd.scene builds on this package
+
+        return self.scene() or list(VOCABULARY)
+
     async def submit_transcript(
         self, text: str, origin: str = "api", *, recognition: Recognition | None = None
     ) -> SpeechOutcome:
@@ -423,7 +430,7 @@ class SpeechInput:
     def grammar(self) -> Grammar:
         """The grammar for the current scene (needs pocketsphinx for its dictionary)."""
         return build_grammar(
-            self.scene(), self._ensure_recognizer().known_word, wake_word=self._config.wake_word
+            self.hearable(), self._ensure_recognizer().known_word, wake_word=self._config.wake_word
         )
 
     async def hear_wav(self, path: str | Path) -> SpeechOutcome:
@@ -441,7 +448,7 @@ class SpeechInput:
         if missing:
             self._health.packet()
             return self._refused("", origin, "recognizer_unavailable", missing)
-        scene = self.scene()
+        scene = self.hearable()
         answering = self._live_pending() is not None
         recognition = await asyncio.to_thread(self._recognize, pcm, scene, answering)
         gate = self.gate(recognition, answering=answering)

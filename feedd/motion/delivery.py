@@ -115,3 +115,43 @@ def tracking_goal(
         return pose_in_front(estimate, distance, geometry, robot_base)
 
     return goal
+
+
+# Where the spoon tilts about: the front lip of the bowl, in the spoon (tool) frame. The sim's spoon
+# lip reaches about 2.3 cm ahead of the bowl's centre, 4 mm up (sim/spoon.py).
+SPOON_TIP_OFFSET = np.array([0.023, 0.0, 0.004])
+
+
+def tilted_about_tip(position: ArrayLike, rotation: ArrayLike, angle: float, tip_offset: ArrayLike) -> Pose:
+    """The spoon pose ``angle`` rad tipped forward about its tip (the tip stays where it is, the bowl
+    rises behind it so the food slides toward the mouth): a rotation about the spoon's own y axis."""
+    if not math.isfinite(angle) or not 0.0 <= angle <= math.radians(60.0):
+        raise SafetyFault(f"a spoon tilt must be 0-60 degrees, got {math.degrees(angle):.1f}")
+    p = np.asarray(position, dtype=np.float64)
+    r = np.asarray(rotation, dtype=np.float64)
+    tip = np.asarray(tip_offset, dtype=np.float64)
+    c, s = math.cos(angle), math.sin(angle)
+    about_y = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])  # maps x to (c, 0, -s): tip down
+    tipped = r @ about_y
+    tip_world = p + r @ tip
+    return tip_world - tipped @ tip, matrix_to_quat(tipped)
+
+
+def tilt_goal(
+    start_position: ArrayLike,
+    start_rotation: ArrayLike,
+    angle: float,
+    rate: float,
+    started: float,
+    tip_offset: ArrayLike = SPOON_TIP_OFFSET,
+) -> GoalProvider:
+    """A goal that tips the spoon about its tip at ``rate`` rad/s of clock time up to ``angle``: the
+    motion follows it slowly instead of jumping to the end pose."""
+    if not math.isfinite(rate) or rate <= 0.0:
+        raise SafetyFault(f"a tilt rate must be positive, got {rate}")
+
+    def goal(now: float) -> Pose | None:
+        done = min(angle, max(0.0, now - started) * rate)
+        return tilted_about_tip(start_position, start_rotation, done, tip_offset)
+
+    return goal

@@ -18,14 +18,24 @@ import numpy as np
 
 from feedd.commands import Command, CommandKind
 from feedd.config import Config, MealSettings
-from feedd.drivers.protocol import DriverInfo, FloatArray, Frame, GroundTruth, KinematicModel
+from feedd.drivers.protocol import (
+    DriverInfo,
+    FloatArray,
+    Frame,
+    GripperState,
+    GroundTruth,
+    KinematicModel,
+    ToolName,
+)
 from feedd.errors import SafetyFault
 from feedd.events import EventKind
-from feedd.motion.limits import SpeedProfile
+from feedd.motion.limits import SpeedProfile, Workspace
 from feedd.motion.motion import GoalProvider, Motion, MotionParams, MotionResult, MotionStep, fixed_goal
 from feedd.motion.rotations import matrix_to_quat
+from feedd.motion.tools import with_tool
 from feedd.runtime.machine import StateSpec, Transition
 from feedd.runtime.timers import ClockTimers
+from feedd.scene.table import SceneObject
 from feedd.vision.mouth import MouthEstimate
 
 if TYPE_CHECKING:
@@ -208,8 +218,17 @@ class FlowContext:
         speed: SpeedProfile | None = None,
         lost_grace: float = 1.0,
         posture: FloatArray | None = None,
+        tool: ToolName | None = None,
     ) -> Motion:
+        """A motion of the tool point (the spoon frame), or of ``tool``'s point: the goal is that
+        point's pose, and the workspace box holds that point."""
         cfg = self.config
+        kin = self.kin
+        if tool is not None and tool is not ToolName.SPOON:
+            frame = self.driver_info.tools.get(tool)
+            if frame is None:
+                raise SafetyFault(f"{name}: the driver has no {tool.value} tool point")
+            kin = with_tool(self.kin, frame)
         params = MotionParams(
             timeout=cfg.safety.motion_timeout_s,
             stall_window=cfg.safety.stall_s,
@@ -218,7 +237,7 @@ class FlowContext:
         )
         return Motion(
             name,
-            self.kin,
+            kin,
             goal,
             workspace=self._rt.workspace,
             speed=speed or self.speed_profile(),
@@ -243,6 +262,19 @@ class FlowContext:
         home = self.kin.tool_pose(self.home_q)
         return fixed_goal(home[:3, 3], matrix_to_quat(home[:3, :3]))
 
+    # ------------------------------------------------------------------ the gripper
+
+    async def grasp(self, width: float = 0.0, force: float = 20.0) -> GripperState:
+        """Close the fingers; the driver says what they caught (HOLDING, EMPTY or FAILED)."""
+        return await self._rt.driver.arm.grasp(width, force)
+
+    async def release(self, width: float = 0.08) -> GripperState:
+        """Open the fingers: what they held is let go."""
+        return await self._rt.driver.arm.release(width)
+
+    def gripper(self) -> GripperState:
+        return self._rt.driver.arm.gripper()
+
     # ------------------------------------------------------------------ perception
 
     def set_camera(self, name: str, hz: float) -> None:
@@ -260,6 +292,15 @@ class FlowContext:
 
     def face_point(self, now: float) -> FloatArray | None:
         return self._rt.perception.face_point(now)
+
+    async def look_at_table(self, after: float, *, hz: float, timeout_s: float) -> tuple[SceneObject, ...]:
+        """The object table as of a workspace frame taken after ``after`` (the camera is on meanwhile)."""
+        return await self._rt.perception.look_at_table(after, hz=hz, timeout_s=timeout_s)
+
+    @property
+    def workspace(self) -> Workspace:
+        """The box the tool point must stay in (a motion refuses a goal outside it)."""
+        return self._rt.workspace
 
     def fallback_mouth(self) -> FloatArray:
         """The taught delivery point, standing in for the mouth when no face has been seen."""

@@ -102,7 +102,11 @@ class StateTable:
                 raise ValueError(f"state {spec.state.value!r} is declared twice")
             specs[spec.state.value] = spec
         self.specs: Mapping[str, StateSpec] = specs
-        self._by_name = {spec.state.name: spec.state for spec in specs.values()}
+        # table.NAME looks a state up by its member name; a name two flows share (drink's and give's
+        # CARRYING) is ambiguous there, and only table("value") finds those states.
+        names = [spec.state.name for spec in specs.values()]
+        self._by_name = {s.state.name: s.state for s in specs.values() if names.count(s.state.name) == 1}
+        self._ambiguous = {name for name in names if names.count(name) > 1}
         self.moving = frozenset(s.state for s in specs.values() if s.moving)
         self.busy = frozenset(s.state for s in specs.values() if s.is_busy)
         self.descriptions: Mapping[StrEnum, str] = {s.state: s.description for s in specs.values()}
@@ -123,6 +127,8 @@ class StateTable:
         try:
             return self.__dict__["_by_name"][name]
         except KeyError:
+            if name in self.__dict__.get("_ambiguous", ()):
+                raise AttributeError(f"{name} names a state of two flows: look it up by value") from None
             raise AttributeError(name) from None
 
     def spec(self, state: str) -> StateSpec:

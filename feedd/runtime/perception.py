@@ -1,9 +1,16 @@
-"""Perception scheduling: camera rates, the latest mouth estimate with its age, vision off the loop.
+"""Perception scheduling: camera rates, the latest mouth estimate with its age, the object table,
+vision off the loop.
 
 The control loop never waits on a camera: each tick it hands a new scene frame (one at a time) to the
 mouth finder in a thread, and motions read the latest estimate and its age. A scene camera that
 repeats one image while the arm moves in its view is frozen: its frames are not fed to the tracker,
 so the estimate ages and whatever tracks the mouth holds, then backs off.
+
+The workspace camera (off unless a flow needs the table: ``set_camera("workspace", hz)``) is
+segmented the same way, one frame at a time in a thread (feedd.vision.objects), and each frame's
+objects go into the ``SceneTable`` through the camera's pose in the base frame: the three-point
+calibration's when one was run (``calibrate_workspace``), else the pose the driver reports with the
+frame. The sim's ground truth never enters the table.
 """
 
 from __future__ import annotations
@@ -22,7 +29,9 @@ from feedd.config import Config
 from feedd.drivers.protocol import Driver, DriverError, FloatArray, Frame, KinematicModel
 from feedd.events import EventBus, EventKind
 from feedd.runtime.timers import ClockTimers
+from feedd.scene.table import SceneObject, SceneTable
 from feedd.vision.mouth import MouthEstimate, MouthFinder
+from feedd.vision.objects import Segmentation, segment_objects
 
 log = logging.getLogger(__name__)
 
@@ -65,6 +74,14 @@ class Perception:
         self._scene_still_tool: FloatArray | None = None
         self._job: asyncio.Task[None] | None = None
         self._last_scene_seq = -1
+        # The object table from the workspace camera.
+        self.objects = SceneTable(person_facing=tuple(config.inputs.speech.person_facing))
+        self.workspace_pose: FloatArray | None = None  # base_from_camera of a three-point calibration
+        self.workspace_frames = 0  # frames segmented (a flow waits for one taken after its command)
+        self.last_segmentation: Segmentation | None = None
+        self._objects_job: asyncio.Task[None] | None = None
+        self._last_workspace_seq = -1
+        self._workspace_error = ""
 
     def set_camera(self, name: str, hz: float) -> None:
         camera = self.driver.cameras.get(name)
@@ -72,7 +89,9 @@ class Perception:
             camera.set_rate(hz)
 
     def poll_scene(self) -> None:
-        """Feed each new scene frame to the mouth finder, one at a time, never blocking the tick."""
+        """Feed each new scene frame to the mouth finder, one at a time, never blocking the tick (and
+        each new workspace frame to the object table)."""
+        self.poll_workspace()
         if self._job is not None and not self._job.done():
             return
         camera = self.driver.cameras.get("scene")
@@ -87,10 +106,72 @@ class Perception:
         self._job = asyncio.create_task(self._find_mouth(frame, tool))
 
     async def stop(self) -> None:
-        if self._job is not None:
-            self._job.cancel()
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await self._job
+        for job in (self._job, self._objects_job):
+            if job is not None:
+                job.cancel()
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await job
+
+    # ------------------------------------------------------------------ the object table
+
+    def poll_workspace(self) -> None:
+        """Segment each new workspace frame, one at a time, never blocking the tick."""
+        if self._objects_job is not None and not self._objects_job.done():
+            return
+        camera = self.driver.cameras.get("workspace")
+        frame = camera.latest() if camera else None
+        if frame is None or frame.sequence == self._last_workspace_seq or frame.depth is None:
+            return
+        self._last_workspace_seq = frame.sequence
+        self._objects_job = asyncio.create_task(self._see_objects(frame))
+
+    async def _see_objects(self, frame: Frame) -> None:
+        assert frame.depth is not None
+        try:
+            segmentation = await self._off_loop(segment_objects, frame.rgb, frame.depth, frame.intrinsics)
+        except ValueError as err:  # no table in the view (the arm fills it, the camera is covered)
+            if str(err) != self._workspace_error:
+                log.warning("workspace camera: %s", err)
+            self._workspace_error = str(err)
+            self.workspace_frames += 1
+            return
+        self._workspace_error = ""
+        pose = self.workspace_pose if self.workspace_pose is not None else frame.camera_pose
+        self.objects.update(segmentation.candidates, pose, frame.stamp)
+        self.last_segmentation = segmentation
+        self.workspace_frames += 1
+        self.bus.publish(
+            EventKind.PERCEPTION,
+            sensor="workspace",
+            found=len(segmentation.candidates),
+            objects=[o.spoken() for o in self.objects.snapshot(self.clock.now())],
+            frame_stamp=frame.stamp,
+        )
+
+    async def look_at_table(
+        self, after: float, hz: float = 2.0, timeout_s: float = 5.0
+    ) -> tuple[SceneObject, ...]:
+        """The table as seen in a workspace frame taken after clock time ``after``: the camera is turned
+        on for it and off again (it costs a render and a segmentation per frame). Empty when the robot
+        has no workspace camera or it gave nothing in ``timeout_s``."""
+        camera = self.driver.cameras.get("workspace")
+        if camera is None:
+            return ()
+        camera.set_rate(hz)
+        try:
+            deadline = self.clock.now() + timeout_s
+            while self.clock.now() < deadline:
+                updated = self.objects.last_update
+                if updated is not None and updated > after:
+                    break
+                await self.timers.next_tick()
+        finally:
+            camera.set_rate(0.0)
+        return self.objects.snapshot(self.clock.now())
+
+    def objects_status(self) -> list[dict[str, Any]]:
+        """The object table for the status: names, colours, positions, sides, ages, image boxes."""
+        return [o.as_status() for o in self.objects.snapshot(self.clock.now())]
 
     def _scene_repeats(self, digest: bytes, tool: FloatArray) -> bool:
         """True when the frame brings nothing new because the camera is frozen (same pixels while the

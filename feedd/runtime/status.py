@@ -51,6 +51,7 @@ def status(rt: Runtime) -> dict[str, Any]:
     pending = rt.supervisor.pending
     return {
         "state": state.value,
+        "flow": rt.supervisor.active.name,  # the flow whose state was entered last
         "description": rt.table.descriptions[state],
         "moving": state in rt.table.moving,
         "busy": state in rt.table.busy,
@@ -70,6 +71,7 @@ def status(rt: Runtime) -> dict[str, Any]:
             "age_s": round(age, 3),
             "method": est.method,
         },
+        "objects": rt.perception.objects_status(),
         "health": {
             "arm": rt.driver.arm.health().status.value,
             "cameras": {name: cam.health().status.value for name, cam in rt.driver.cameras.items()},

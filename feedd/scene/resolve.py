@@ -32,6 +32,7 @@ SYNONYMS: dict[str, frozenset[str]] = {
     "apple": frozenset({"apple"}),
     "bread": frozenset({"bread", "toast", "roll", "bun"}),
     "bowl": frozenset({"bowl", "dish"}),
+    "cup": frozenset({"cup", "mug", "glass", "beaker"}),
     "object": frozenset({"object"}),
 }
 _COUNT_WORDS = ("no", "one", "two", "three", "four", "five", "six", "seven", "eight", "nine")
@@ -92,6 +93,26 @@ def resolve(
     return _fresh(chosen, what, max_age_s)
 
 
+# Food the workspace camera names that stands on the table by itself (not in a bowl): handed over.
+SOLID_FOODS = frozenset({"bread", "apple", "toast", "roll", "bun"})
+SECOND_BOWL_FOODS = frozenset({"pea", "peas"})  # the sim's second bowl (sim/objects.py)
+
+
+def food_refusal(food: str, bowl_food: str) -> str:
+    """Why "feed me the <food>" is refused when the feeding bowl holds ``bowl_food``, honestly: a
+    solid food is handed over, not scooped; the second bowl's food cannot be scooped yet."""
+    words = food.split()
+    head = _singular(words[-1]) if words else food
+    if head in SOLID_FOODS:
+        return f"the {head} is not in a bowl: say give me the {head}"
+    if head in SECOND_BOWL_FOODS or food in SECOND_BOWL_FOODS:
+        return (
+            f"the peas are in the second bowl, and the spoon scoops only from the feeding bowl "
+            f"({bowl_food}) so far"
+        )
+    return f"there is no {food} on this table (the bowl holds {bowl_food})"
+
+
 def _fresh(chosen: SceneObject, what: str, max_age_s: float) -> SceneObject | Refusal:
     if chosen.age > max_age_s:
         return Refusal("stale", f"I last saw the {what} {chosen.age:.0f} s ago; let me look again")
@@ -124,7 +145,11 @@ def _singular(word: str) -> str:
 
 
 def _phrase(description: ObjectDescription) -> str:
-    head = _singular(description.nouns[-1]) if description.nouns else "object"
+    head = (
+        " ".join([*description.nouns[:-1], _singular(description.nouns[-1])])
+        if description.nouns
+        else "object"
+    )
     return f"{description.colour} {head}" if description.colour else head
 
 

@@ -11,6 +11,7 @@ from feedd.store.records import (
     MealStatus,
     MealSummary,
     Profile,
+    ResultRecord,
     ResumableMeal,
     ScoopRecord,
 )
@@ -31,6 +32,7 @@ __all__ = [
     "MealStatus",
     "MealSummary",
     "Profile",
+    "ResultRecord",
     "ResumableMeal",
     "ScoopRecord",
 ]

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import numbers
 import sqlite3
 from collections.abc import Mapping
@@ -16,11 +15,15 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Any
 
-from feedd.events import Event, EventKind
+from feedd.events import TELEMETRY, Event, EventKind
+from feedd.store.results import BadResult, write_result
 
 log = logging.getLogger(__name__)
 
 INTERRUPTED_CODE = "meal_interrupted"
+# Kept in the events table only: the machine's own changes, not results. Meals, commands, faults and
+# recognitions have their own tables; every other kind is a flow's result (results.py).
+EVENTS_ONLY = frozenset({EventKind.STATE, EventKind.SETTINGS, *TELEMETRY})
 
 
 class MalformedEvent(ValueError):
@@ -43,6 +46,14 @@ def _json_default(value: Any) -> Any:
     if isinstance(value, set | frozenset):
         return sorted(value, key=repr)
     return repr(value)
+
+
+def _encode_cell(value: Any) -> str:
+    """A nested field as the JSON text of its column (numpy arrays as lists); NaN is refused."""
+    try:
+        return json.dumps(value, default=_json_default, allow_nan=False)
+    except (TypeError, ValueError) as err:
+        raise BadResult(f"not storable as JSON: {err}") from None
 
 
 def encode_json(value: Any) -> str:
@@ -75,15 +86,6 @@ def _opt_float(data: Mapping[str, Any], key: str) -> float | None:
     return float(value)
 
 
-def _opt_int(data: Mapping[str, Any], key: str) -> int | None:
-    value = data.get(key)
-    if value is None:
-        return None
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise MalformedEvent(f"{key} must be an integer, not {type(value).__name__}")
-    return int(value)
-
-
 def _opt_bool(data: Mapping[str, Any], key: str) -> bool | None:
     value = data.get(key)
     if value is None:
@@ -94,21 +96,6 @@ def _opt_bool(data: Mapping[str, Any], key: str) -> bool | None:
     ):
         return bool(value)
     raise MalformedEvent(f"{key} must be true or false, not {type(value).__name__}")
-
-
-def _opt_point(data: Mapping[str, Any], key: str) -> tuple[float | None, float | None, float | None]:
-    value = data.get(key)
-    if value is None:
-        return (None, None, None)
-    if isinstance(value, str | bytes | Mapping):
-        raise MalformedEvent(f"{key} must be [x, y, z], not {type(value).__name__}")
-    try:
-        coords = [float(v) for v in value]
-    except (TypeError, ValueError):
-        raise MalformedEvent(f"{key} must be [x, y, z] of numbers") from None
-    if len(coords) != 3 or not all(math.isfinite(c) for c in coords):
-        raise MalformedEvent(f"{key} must be three finite numbers")
-    return (coords[0], coords[1], coords[2])
 
 
 def open_meal_id(conn: sqlite3.Connection) -> str | None:
@@ -192,7 +179,7 @@ class EventIngest:
                     "UPDATE meals SET last_stamp = ?, last_wall = ? WHERE id = ? AND status = 'open'",
                     (event.stamp, wall, meal_id),
                 )
-        except (MalformedEvent, sqlite3.IntegrityError, sqlite3.InterfaceError) as err:
+        except (MalformedEvent, BadResult, sqlite3.IntegrityError, sqlite3.InterfaceError) as err:
             self._reject(event, event_id, str(err))
         except sqlite3.OperationalError:
             raise  # the database itself is in trouble (disk full, I/O): the writer retries the batch
@@ -215,18 +202,25 @@ class EventIngest:
         match event.kind:
             case EventKind.MEAL:
                 self._meal(event, data, event_id, wall)
-            case EventKind.SCOOP:
-                self._scoop(event, data, event_id, meal_id, wall)
-            case EventKind.BITE:
-                self._bite(event, data, event_id, meal_id, wall)
             case EventKind.COMMAND:
                 self._command(event, data, event_id, meal_id, wall)
             case EventKind.FAULT:
                 self._fault(event, data, event_id, meal_id, wall)
             case EventKind.SPEECH:
                 self._recognition(event, data, event_id, meal_id, wall)
-            case _:
-                pass  # kept in events only (state changes, settings)
+            case kind if kind in EVENTS_ONLY:
+                pass
+            case _:  # a result of a flow (scoop, bite, sip, hand-over, tool change, or a new kind)
+                write_result(
+                    self._conn,
+                    str(event.kind),
+                    data,
+                    event_id=event_id,
+                    meal_id=meal_id,
+                    stamp=event.stamp,
+                    wall=wall,
+                    encode=_encode_cell,
+                )
 
     def _meal(self, event: Event, data: Mapping[str, Any], event_id: int, wall: float) -> None:
         action = _req_str(data, "action")
@@ -280,60 +274,6 @@ class EventIngest:
             )
         else:
             raise MalformedEvent(f"unknown meal action {action!r}")
-
-    @staticmethod
-    def _need_meal(meal_id: str | None, kind: EventKind) -> str:
-        if meal_id is None:
-            raise MalformedEvent(f"{kind} event outside a meal and without meal_id")
-        return meal_id
-
-    def _scoop(
-        self, event: Event, data: Mapping[str, Any], event_id: int, meal_id: str | None, wall: float
-    ) -> None:
-        enough = _opt_bool(data, "enough")
-        self._conn.execute(
-            "INSERT INTO scoops (event_id, meal_id, bite_index, attempt, scoop_x, scoop_y, scoop_z,"
-            " correlation, estimated_grams, enough, true_grams, path_length_m, stamp, wall_time)"
-            " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-            (
-                event_id,
-                self._need_meal(meal_id, event.kind),
-                _opt_int(data, "bite_index"),
-                _opt_int(data, "attempt"),
-                *_opt_point(data, "scoop_point"),
-                _opt_float(data, "correlation"),
-                _opt_float(data, "estimated_grams"),
-                None if enough is None else int(enough),
-                _opt_float(data, "true_grams"),
-                _opt_float(data, "path_length_m"),
-                event.stamp,
-                wall,
-            ),
-        )
-
-    def _bite(
-        self, event: Event, data: Mapping[str, Any], event_id: int, meal_id: str | None, wall: float
-    ) -> None:
-        self._conn.execute(
-            "INSERT INTO bites (event_id, meal_id, bite_index, result, estimated_grams, true_grams, rescoops,"
-            " mouth_error_m, mouth_x, mouth_y, mouth_z, path_length_m, duration_s, stamp, wall_time)"
-            " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-            (
-                event_id,
-                self._need_meal(meal_id, event.kind),
-                _opt_int(data, "bite_index"),
-                _opt_str(data, "result"),
-                _opt_float(data, "estimated_grams"),
-                _opt_float(data, "true_grams"),
-                _opt_int(data, "rescoops"),
-                _opt_float(data, "mouth_error_m"),
-                *_opt_point(data, "mouth_estimate"),
-                _opt_float(data, "path_length_m"),
-                _opt_float(data, "duration_s"),
-                event.stamp,
-                wall,
-            ),
-        )
 
     def _command(
         self, event: Event, data: Mapping[str, Any], event_id: int, meal_id: str | None, wall: float

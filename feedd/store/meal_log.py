@@ -19,7 +19,7 @@ from typing import Any
 
 from feedd.errors import FeeddError
 from feedd.events import TELEMETRY, Event, EventBus, EventKind
-from feedd.store import profiles, queries
+from feedd.store import profiles, queries, results
 from feedd.store.ingest import QueuedEvent, mark_interrupted
 from feedd.store.records import (
     CommandRecord,
@@ -28,6 +28,7 @@ from feedd.store.records import (
     Meal,
     MealSummary,
     Profile,
+    ResultRecord,
     ResumableMeal,
 )
 from feedd.store.schema import Synchronous, connect, migrate
@@ -37,6 +38,7 @@ log = logging.getLogger(__name__)
 
 MEAL_LOG_FILE = "meals.sqlite3"
 # Telemetry (motion progress, perception, heartbeats) arrives at tens of Hz and is not history.
+# Everything else is stored, a kind this build does not name too (a new flow's results).
 STORED_KINDS = frozenset(EventKind) - TELEMETRY
 INTERRUPTED_REASON = "the daemon stopped before the meal ended"
 
@@ -46,13 +48,13 @@ class MealLog:
         self,
         path: Path,
         *,
-        kinds: Iterable[EventKind] = STORED_KINDS,
+        kinds: Iterable[EventKind] | None = None,
         synchronous: Synchronous = "FULL",
         wall_clock: Callable[[], float] = time.time,
     ) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._kinds = frozenset(kinds)
+        self._kinds = None if kinds is None else frozenset(kinds)  # None: all but telemetry
         self._wall = wall_clock
         conn = connect(self.path, synchronous=synchronous)
         try:
@@ -98,7 +100,7 @@ class MealLog:
 
     def _on_event(self, event: Event) -> None:
         # Runs inside EventBus.publish on the event loop: enqueue only, never touch the disk here.
-        if event.kind not in self._kinds:
+        if event.kind in TELEMETRY if self._kinds is None else event.kind not in self._kinds:
             return
         if self._closed:
             log.warning("meal log is closed; %s event seq %s not stored", event.kind, event.seq)
@@ -175,6 +177,18 @@ class MealLog:
     def list_faults(self, meal_id: str | None = None, limit: int = 50, offset: int = 0) -> list[FaultRecord]:
         with self._connection() as conn:
             return queries.list_faults(conn, meal_id, limit, offset)
+
+    def list_results(
+        self, kind: EventKind | str, meal_id: str | None = None, limit: int = 50, offset: int = 0
+    ) -> list[ResultRecord]:
+        """A flow's results of one kind (``sip``, ``handover``, ``tool``, ...), newest first."""
+        with self._connection() as conn:
+            return queries.list_results(conn, str(kind), meal_id, limit, offset)
+
+    def result_kinds(self) -> list[str]:
+        """The result kinds stored so far (each has its table)."""
+        with self._connection() as conn:
+            return sorted(results.result_tables(conn))
 
     def list_events(
         self,

@@ -10,6 +10,7 @@ import sqlite3
 from typing import Any
 
 from feedd.errors import BadInput, NotFound
+from feedd.store import results
 from feedd.store.records import (
     BiteRecord,
     CommandRecord,
@@ -18,6 +19,7 @@ from feedd.store.records import (
     Meal,
     MealSummary,
     Point,
+    ResultRecord,
     ResumableMeal,
     ScoopRecord,
 )
@@ -52,9 +54,14 @@ def check_page(limit: int, offset: int) -> None:
         raise BadInput(f"offset must not be negative, not {offset}")
 
 
-def _point(row: sqlite3.Row, prefix: str) -> Point | None:
-    x, y, z = row[f"{prefix}_x"], row[f"{prefix}_y"], row[f"{prefix}_z"]
-    return None if x is None or y is None or z is None else (float(x), float(y), float(z))
+def _point(value: Any) -> Point | None:
+    """A point stored as a JSON array by the generic result path (None unless it is three numbers)."""
+    if not isinstance(value, list) or len(value) != 3:
+        return None
+    try:
+        return (float(value[0]), float(value[1]), float(value[2]))
+    except (TypeError, ValueError):
+        return None
 
 
 def _opt_bool(value: Any) -> bool | None:
@@ -92,6 +99,9 @@ def get_meal(conn: sqlite3.Connection, meal_id: str) -> Meal:
     row = conn.execute(_MEAL_SUMMARY + " WHERE m.id = ?", (meal_id,)).fetchone()
     if row is None:
         raise NotFound(f"no meal {meal_id!r} in the meal log")
+    in_meal = (" WHERE meal_id = ?", (meal_id,))
+    bite_rows = results.read_rows(conn, "bites", *in_meal, " ORDER BY id")
+    scoop_rows = results.read_rows(conn, "scoops", *in_meal, " ORDER BY id")
     bites = tuple(
         BiteRecord(
             meal_id=b["meal_id"],
@@ -101,31 +111,64 @@ def get_meal(conn: sqlite3.Connection, meal_id: str) -> Meal:
             true_grams=b["true_grams"],
             rescoops=b["rescoops"],
             mouth_error_m=b["mouth_error_m"],
-            mouth_estimate=_point(b, "mouth"),
+            mouth_estimate=_point(b["mouth_estimate"]),
             path_length_m=b["path_length_m"],
             duration_s=b["duration_s"],
             stamp=b["stamp"],
             wall_time=b["wall_time"],
         )
-        for b in conn.execute("SELECT * FROM bites WHERE meal_id = ? ORDER BY id", (meal_id,))
+        for b in bite_rows
     )
     scoops = tuple(
         ScoopRecord(
             meal_id=s["meal_id"],
             bite_index=s["bite_index"],
             attempt=s["attempt"],
-            scoop_point=_point(s, "scoop"),
+            scoop_point=_point(s["scoop_point"]),
             correlation=s["correlation"],
             estimated_grams=s["estimated_grams"],
-            enough=_opt_bool(s["enough"]),
+            enough=s["enough"],
             true_grams=s["true_grams"],
             path_length_m=s["path_length_m"],
             stamp=s["stamp"],
             wall_time=s["wall_time"],
         )
-        for s in conn.execute("SELECT * FROM scoops WHERE meal_id = ? ORDER BY id", (meal_id,))
+        for s in scoop_rows
     )
-    return Meal(summary=_summary(row), bites=bites, scoops=scoops)
+    others = {
+        table: tuple(_result(kind, r) for r in results.read_rows(conn, table, *in_meal, " ORDER BY id"))
+        for kind, table in sorted(results.result_tables(conn).items())
+        if table not in ("bites", "scoops")
+    }
+    return Meal(summary=_summary(row), bites=bites, scoops=scoops, results=others)
+
+
+def _result(kind: str, row: dict[str, Any]) -> ResultRecord:
+    own = {name: row.pop(name, None) for name in results.OWN_COLUMNS}
+    return ResultRecord(
+        kind=kind,
+        meal_id=own["meal_id"],
+        run_id=own["run_id"],
+        source=own["source"],
+        command_id=own["command_id"],
+        stamp=own["stamp"],
+        wall_time=float(own["wall_time"] or 0.0),
+        data={k: v for k, v in row.items() if v is not None},
+    )
+
+
+def list_results(
+    conn: sqlite3.Connection, kind: str, meal_id: str | None, limit: int, offset: int
+) -> list[ResultRecord]:
+    """Results of one kind (sips, hand-overs, ...), newest first; none yet is an empty list."""
+    check_page(limit, offset)
+    table = results.table_of(conn, kind)
+    if table is None:
+        return []
+    where, params = _where_meal(meal_id)
+    page = " ORDER BY id DESC LIMIT ? OFFSET ?"
+    rows = results.read_rows(conn, table, where, (*params, limit, offset), page)
+    return [_result(kind, r) for r in rows]
 
 
 def _where_meal(meal_id: str | None) -> tuple[str, tuple[Any, ...]]:

@@ -89,16 +89,38 @@ class BiteRecord(_Record):
 
 
 @dataclass(frozen=True)
+class ResultRecord(_Record):
+    """A flow's result of any kind (a sip, a hand-over, a tool change), as the generic path stored it:
+    the fields every result has, and the event's own fields in ``data`` (nested ones decoded)."""
+
+    kind: str
+    meal_id: str | None
+    run_id: str | None
+    source: str | None  # the command that led to it: speech, http, udp, ... (when the flow says)
+    command_id: int | str | None
+    stamp: float | None
+    wall_time: float
+    data: dict[str, Any]
+
+    def as_dict(self) -> dict[str, Any]:
+        own = {k: v for k, v in dataclasses.asdict(self).items() if k != "data"}
+        return {**self.data, **own}
+
+
+@dataclass(frozen=True)
 class Meal(_Record):
     summary: MealSummary
     bites: tuple[BiteRecord, ...]
     scoops: tuple[ScoopRecord, ...]
+    # The meal's results of other kinds, by table: {"sips": (...), "handovers": (...), "tools": (...)}
+    results: dict[str, tuple[ResultRecord, ...]] = dataclasses.field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         return {
             **self.summary.as_dict(),
             "bites": [b.as_dict() for b in self.bites],
             "scoops": [s.as_dict() for s in self.scoops],
+            **{table: [r.as_dict() for r in rows] for table, rows in self.results.items()},
         }
 
 

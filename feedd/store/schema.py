@@ -143,7 +143,47 @@ _V2 = (
     "CREATE INDEX recognitions_meal ON recognitions (meal_id, id)",
 )
 
-MIGRATIONS: tuple[tuple[str, ...], ...] = (_V1, _V2)
+# v3: results (scoops, bites and every other FlowResult kind: sips, hand-overs, tool changes, ...) go
+# through one generic path. A kind's table is registered in result_tables; its columns are the event's
+# fields, declared INTEGER / REAL / TEXT / BOOLEAN / JSON by the first value seen (ingest.py adds them),
+# beside the columns every result has. Points become JSON arrays (scoop_point, mouth_estimate).
+_RESULT_COLUMNS = (
+    "id INTEGER PRIMARY KEY, event_id INTEGER NOT NULL, meal_id TEXT{meal}, run_id TEXT, source TEXT,"
+    " command_id, stamp REAL, wall_time REAL NOT NULL"
+)
+_V3 = (
+    "CREATE TABLE result_tables (kind TEXT PRIMARY KEY, table_name TEXT NOT NULL UNIQUE)",
+    "INSERT INTO result_tables (kind, table_name) VALUES ('scoop', 'scoops'), ('bite', 'bites')",
+    # A scoop and a bite belong to a meal (meal_id NOT NULL): one outside a meal stays raw JSON only.
+    f"""CREATE TABLE scoops_v3 ({_RESULT_COLUMNS.format(meal=" NOT NULL")}, bite_index INTEGER,
+        attempt INTEGER, scoop_point JSON, correlation REAL, estimated_grams REAL, enough BOOLEAN,
+        true_grams REAL, path_length_m REAL)""",
+    """INSERT INTO scoops_v3 (id, event_id, meal_id, run_id, stamp, wall_time, bite_index, attempt,
+        scoop_point, correlation, estimated_grams, enough, true_grams, path_length_m)
+       SELECT id, event_id, meal_id, meal_id, stamp, wall_time, bite_index, attempt,
+        CASE WHEN scoop_x IS NULL THEN NULL ELSE json_array(scoop_x, scoop_y, scoop_z) END,
+        correlation, estimated_grams, enough, true_grams, path_length_m FROM scoops""",
+    "DROP TABLE scoops",
+    "ALTER TABLE scoops_v3 RENAME TO scoops",
+    "CREATE INDEX scoops_meal ON scoops (meal_id, bite_index)",
+    f"""CREATE TABLE bites_v3 ({_RESULT_COLUMNS.format(meal=" NOT NULL")}, bite_index INTEGER,
+        result TEXT, estimated_grams REAL, true_grams REAL, rescoops INTEGER, mouth_error_m REAL,
+        mouth_estimate JSON, path_length_m REAL, duration_s REAL)""",
+    """INSERT INTO bites_v3 (id, event_id, meal_id, run_id, stamp, wall_time, bite_index, result,
+        estimated_grams, true_grams, rescoops, mouth_error_m, mouth_estimate, path_length_m, duration_s)
+       SELECT id, event_id, meal_id, meal_id, stamp, wall_time, bite_index, result, estimated_grams,
+        true_grams, rescoops, mouth_error_m,
+        CASE WHEN mouth_x IS NULL THEN NULL ELSE json_array(mouth_x, mouth_y, mouth_z) END,
+        path_length_m, duration_s FROM bites""",
+    "DROP TABLE bites",
+    "ALTER TABLE bites_v3 RENAME TO bites",
+    "CREATE INDEX bites_meal ON bites (meal_id, bite_index)",
+)
+
+# The columns every result table has (a new kind's table starts with these, meal_id nullable).
+RESULT_TABLE_COLUMNS = _RESULT_COLUMNS.format(meal="")
+
+MIGRATIONS: tuple[tuple[str, ...], ...] = (_V1, _V2, _V3)
 SCHEMA_VERSION = len(MIGRATIONS)
 
 

@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 from feedd.drivers.protocol import FloatArray, Intrinsics
 from feedd.vision.geometry import MAX_VALID_DEPTH, MIN_VALID_DEPTH, pixel_ray
 
-ObjectClass = Literal["jar", "bottle", "thermometer", "apple", "bread", "bowl", "object"]
+ObjectClass = Literal["jar", "bottle", "thermometer", "apple", "bread", "bowl", "cup", "object"]
 COLOUR_NAMES: Final = ("red", "brown", "yellow", "green", "blue", "white", "grey")
 
 
@@ -99,6 +99,9 @@ class ObjectCandidate:
     circularity: float  # 4 pi area / perimeter^2 of the image contour
     kind: ObjectClass
     centre_in_camera: FloatArray  # m, optical frame: centre of the bounding volume
+    # Unit vector along the footprint's long side on the table, optical frame (the fingers close
+    # across it); None when not measured.
+    long_axis_in_camera: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -243,12 +246,14 @@ def _describe_blob(
     blob_points = points[blob]
     on_plane = blob_points - np.outer(plane.height(blob_points), plane.normal)
     # Footprint: the blob's points dropped onto the table, measured along their principal axes.
-    flat = _plane_coordinates(on_plane, plane.normal)
+    flat, plane_axes = _plane_coordinates(on_plane, plane.normal)
     centred = flat - flat.mean(axis=0)
     _, _, axes = np.linalg.svd(centred, full_matrices=False)
     spans = centred @ axes.T
     extent = np.percentile(spans, 99, axis=0) - np.percentile(spans, 1, axis=0)
     length, width = float(max(extent)), float(min(extent))
+    long_2d = axes[int(np.argmax(extent))]
+    long_axis = long_2d[0] * plane_axes[0] + long_2d[1] * plane_axes[1]
     if length > settings.max_footprint:
         return None
     high = blob_heights > 0.6 * top
@@ -288,15 +293,19 @@ def _describe_blob(
         circularity=circularity,
         kind=kind,
         centre_in_camera=centre,
+        long_axis_in_camera=long_axis / float(np.linalg.norm(long_axis)),
     )
 
 
-def _plane_coordinates(points: FloatArray, normal: FloatArray) -> FloatArray:
+def _plane_coordinates(
+    points: FloatArray, normal: FloatArray
+) -> tuple[FloatArray, tuple[FloatArray, FloatArray]]:
+    """2-D coordinates of points on the plane, and the plane's two axes (optical frame)."""
     helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     first = np.cross(normal, helper)
     first /= np.linalg.norm(first)
     second = np.cross(normal, first)
-    return np.stack([points @ first, points @ second], axis=-1)
+    return np.stack([points @ first, points @ second], axis=-1), (first, second)
 
 
 def classify(
@@ -305,18 +314,20 @@ def classify(
     """A class guess from size and shape (metres) and colour; "object" when nothing fits.
 
     Thresholds are for things of a household's size: a bowl is wide and low, a bottle tall, a
-    thermometer a thin stick, bread a low slab, an apple round with a domed top, a jar round with a
-    flat lid.
+    thermometer a thin stick, bread a low slab, a cup round and hollow, an apple round with a domed
+    top, a jar round with a flat lid.
     """
     elongation = length / max(width, 1e-3)
     if elongation > 3.0 and height < 0.04:
         return "thermometer"
-    if height >= 0.11 and length < 0.12:
+    if height >= 0.11 and length < 0.09:  # narrow: a wide tall blob is not one (liquid poured in)
         return "bottle"
     if length >= 0.08 and height < 0.07 and elongation < 1.4 and flat_top < 0.5:
         return "bowl"
     if height < 0.045 and elongation < 3.0 and "brown" in colours[:1]:
         return "bread"
+    if elongation < 1.4 and 0.085 <= height < 0.13 and flat_top < 0.3:
+        return "cup"  # round, a hand tall, hollow: its rim stands above what is inside
     if elongation < 1.4 and 0.03 <= height < 0.11:
         return "jar" if flat_top >= 0.45 else "apple"
     return "object"

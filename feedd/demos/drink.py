@@ -1,0 +1,170 @@
+"""``feedd demo --flow drink --runs N --seed S [--autonomy step|bite|auto] --json``: drinks in the sim.
+
+The demo is the person: it says drink, then go whenever the robot waits for one; at the lips it says go
+(one tilt step each) until it feels the drink come (the sim's millilitres at the lips grow: the
+person's own sensation, not the robot's), holds a moment, and says less to tilt the cup back; at the
+maximum tilt with nothing coming it says less too. The runs drink from the same cup, one after the
+other (``Cup.refill`` exists for an experimenter's refill, but is not used: calling it through the
+engine between runs failed once, see the report). Each run's time is sim time.
+
+Summary (the JSON keys are a contract): ``runs``, ``succeeded``, ``per_run`` (each ``sips``, ``ml``,
+``spilled_ml``, ``duration_s``), and more.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import statistics
+import time
+from typing import Any
+
+from feedd.commands import Command, CommandKind, CommandSource
+from feedd.config import Config
+from feedd.events import EventKind
+
+SIM_TIMEOUT_PER_RUN_S = 400.0
+HOLD_AT_LIPS_S = 2.5  # the person drinks this long once the drink comes, then says less
+WALL_TIMEOUT_S = 1800.0
+FEEL_S = 1.5  # s after a tilt step before the person decides on the next
+
+
+def config_tilt_speed(daemon: Any) -> float:
+    return float(daemon.config.drink.tilt_speed_dps)
+
+
+def _cup_truth(daemon: Any) -> Any | None:
+    truth = daemon.driver.truth
+    snapshot = getattr(truth, "snapshot", None)
+    return getattr(snapshot(), "cup", None) if callable(snapshot) else None
+
+
+async def _one_drink(daemon: Any, sub: Any, run_index: int) -> dict[str, Any]:
+    from feedd.flows import State
+
+    controller = daemon.controller
+    clock = daemon.driver.clock
+    start = clock.now()
+    deadline = start + SIM_TIMEOUT_PER_RUN_S
+    sips: list[dict[str, Any]] = []
+    faults: list[dict[str, Any]] = []
+    refusals: list[dict[str, Any]] = []
+    drunk_at_tilt: float | None = None
+    felt_since: float | None = None
+    wait_until = 0.0  # after a tilt, the person waits to feel whether the drink comes
+    result = await daemon.submit(Command(CommandKind.DRINK, CommandSource.CLI))
+    if not result.accepted:
+        return {
+            "sips": 0,
+            "ml": 0.0,
+            "spilled_ml": 0.0,
+            "duration_s": 0.0,
+            "ok": False,
+            "refused": result.reason,
+        }
+    started_drink = False
+    while True:
+        if clock.now() > deadline:
+            raise RuntimeError(
+                f"run {run_index}: the drink did not finish in {SIM_TIMEOUT_PER_RUN_S:.0f} s of sim time"
+            )
+        try:
+            event = await asyncio.wait_for(sub.get(), timeout=0.05)
+        except TimeoutError:
+            event = None
+        if event is not None:
+            if event.kind is EventKind.SIP:
+                sips.append(event.data)
+            elif event.kind is EventKind.FAULT:
+                faults.append(event.data)
+            elif event.kind is EventKind.COMMAND and not event.data.get("accepted"):
+                refusals.append(event.data)
+        state = controller.state
+        if state is State.FAULT:
+            raise RuntimeError(f"run {run_index}: fault: {controller.fault_message}")
+        if state is not State.IDLE:
+            started_drink = True
+        if state is State.IDLE and started_drink:
+            break
+        if state is State.IDLE and refusals:
+            break  # refused after looking (no cup)
+        if state is State.AWAITING_GO:
+            await daemon.submit(Command(CommandKind.GO, CommandSource.CLI))
+        elif state is State("cup_at_lips") and clock.now() >= wait_until:
+            truth = _cup_truth(daemon)
+            drunk = truth.ml_drunk if truth is not None else 0.0
+            flow = next(f for f in controller.flows if f.name == "drink")
+            settings = controller.settings
+            at_max = flow.tilt_deg >= settings.drink_tilt_max_deg - 0.5
+            if drunk_at_tilt is not None and drunk > drunk_at_tilt and felt_since is None:
+                felt_since = clock.now()
+            if felt_since is not None and clock.now() - felt_since >= HOLD_AT_LIPS_S:
+                await daemon.submit(Command(CommandKind.LESS, CommandSource.CLI))
+                drunk_at_tilt, felt_since = None, None
+            elif felt_since is None:
+                if at_max:
+                    await daemon.submit(Command(CommandKind.LESS, CommandSource.CLI))
+                    drunk_at_tilt = None
+                else:
+                    await daemon.submit(Command(CommandKind.GO, CommandSource.CLI))
+                    drunk_at_tilt = drunk
+                    wait_until = (
+                        clock.now() + FEEL_S + settings.drink_tilt_step_deg / config_tilt_speed(daemon)
+                    )
+    truth = _cup_truth(daemon)
+    return {
+        "sips": len(sips),
+        "ml": round(sum(float(s.get("ml", 0.0)) for s in sips), 1),
+        "spilled_ml": round(sum(float(s.get("spilled_ml", 0.0)) for s in sips), 1),
+        "duration_s": round(clock.now() - start, 1),
+        "ok": bool(sips) and truth is not None and truth.on_table,
+        "cup_on_table": None if truth is None else bool(truth.on_table),
+        "tilt_deg": [s.get("tilt_deg") for s in sips],
+        "faults": [f.get("code") for f in faults],
+        "refused": refusals[0].get("reason") if refusals else None,
+    }
+
+
+async def run(config: Config, args: argparse.Namespace) -> dict[str, Any]:
+    from feedd.daemon import Daemon
+
+    runs = max(1, int(getattr(args, "runs", 1) or 1))
+    daemon = Daemon(config)
+    wall0 = time.perf_counter()
+    await daemon.start()
+    sub = daemon.bus.subscribe(maxsize=100_000)
+    per_run: list[dict[str, Any]] = []
+    try:
+        for index in range(runs):
+            per_run.append(await asyncio.wait_for(_one_drink(daemon, sub, index + 1), WALL_TIMEOUT_S))
+    finally:
+        sub.close()
+        await daemon.stop()
+    durations = [r["duration_s"] for r in per_run if r["ok"]]
+    return {
+        "flow": "drink",
+        "runs": runs,
+        "succeeded": sum(1 for r in per_run if r["ok"]),
+        "per_run": per_run,
+        "median_duration_s": round(statistics.median(durations), 1) if durations else None,
+        "autonomy": config.meal.autonomy.value,
+        "tilt_step_deg": config.meal.drink_tilt_step_deg,
+        "tilt_max_deg": config.meal.drink_tilt_max_deg,
+        "seed": config.driver.seed,
+        "wall_s": round(time.perf_counter() - wall0, 1),
+    }
+
+
+def print_summary(summary: dict[str, Any]) -> None:
+    print(f"drinks: {summary['succeeded']} of {summary['runs']} succeeded ({summary['autonomy']} autonomy)")
+    for i, r in enumerate(summary["per_run"], 1):
+        print(
+            f"  run {i}: {r['sips']} sip(s), {r['ml']} ml drunk, {r['spilled_ml']} ml spilled, "
+            f"{r['duration_s']} s of sim time, tilts {r.get('tilt_deg')}"
+            + (f", refused: {r['refused']}" if r.get("refused") else "")
+        )
+    print(f"median time per drink: {summary['median_duration_s']} s (wall {summary['wall_s']} s)")
+
+
+def succeeded(summary: dict[str, Any]) -> bool:
+    return bool(summary["succeeded"] == summary["runs"])

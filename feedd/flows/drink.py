@@ -1,0 +1,790 @@
+"""The drink flow (the drinking paper): find and grasp the cup, carry it upright to 20 cm in front of
+the mouth, bring the rim to the lips, tilt in steps, tilt back, move away, put it back and let go.
+
+The seven sub-tasks are states; in step autonomy each motion waits for the person's go (``gated``). At
+the lips the paper's proposed finite state machine runs: each go tilts the cup one more step
+(``meal.drink_tilt_step_deg``, the last one cut short at the maximum) on the circular orbit about the
+rim, never past ``drink_tilt_max_deg`` (a go at the maximum is refused with that reason and nothing
+moves); ``less`` tilts it back upright,
+which ends the sip (the person's explicit signal for sub-task 5; a go never tilts back, so an extra go
+can never surprise anyone by moving the cup). Cancel from any drink state goes to ``returning``: the
+cup is brought upright, away from the face, put back where it was taken and let go; that always
+finishes (cancel is refused there) and never opens the fingers in mid-air. An e-stop leaves the cup
+held and the arm still (the runtime halts it); after the reset, drink or cancel puts the cup back.
+
+In bite and auto autonomy the drink command alone runs the flow up to the lips; every tilt still waits
+for the person. Before sub-task 1 the spoon is put in its holder when it is in the hand (a gated tool
+change of its own).
+
+Perception: the cup from the workspace camera's colour classifier (feedd/vision/cup.py); a drink with
+no cup in view is refused (a refused COMMAND event with code ``no_cup``; nothing moved). The mouth from
+the forehead/cheek plane shifted by the person's offset u (feedd/vision/occluded_mouth.py), u
+calibrated from one frame while the cup is still far from the face; every motion toward the face holds
+without a fresh estimate and gives up (returning) after ``safety.face_lost_retreat_s``.
+
+Results: a ``Sip`` per sip (with the simulator's millilitres drunk and spilled, evaluation only).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import uuid
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any, ClassVar, Protocol
+
+import numpy as np
+
+from feedd.commands import Command, CommandKind, CommandResult
+from feedd.drivers.protocol import FloatArray, GripResult, KinematicModel, ToolName
+from feedd.errors import BadInput, SafetyFault
+from feedd.events import EventKind
+from feedd.flows import tools
+from feedd.motion.drink import (
+    TiltGoal,
+    WaypointGoal,
+    carry_waypoints,
+    horizontal_normal,
+    lips_pose,
+    standoff_pose,
+    tilt_of,
+    upright_toward,
+)
+from feedd.motion.motion import GoalProvider, MotionResult, fixed_goal
+from feedd.motion.rotations import matrix_to_quat
+from feedd.motion.tools import with_tool
+from feedd.runtime.context import Flow, FlowContext, FlowResult, Outcome, Step
+from feedd.runtime.machine import Core, StateSpec, Transition, transition
+from feedd.vision.cup import CupSighting, find_cup
+from feedd.vision.occluded_mouth import OccludedMouth, PlaneMouth
+
+PRE_GRASP_M = 0.08  # the open fingers come in along the grasp heading from this far back
+ABOVE_PRE_M = 0.15  # and down to there from this far above (not swung in low over the bowls)
+LIFT_M = 0.12  # the cup is lifted this far straight up before it is carried
+PUT_DOWN_CLEARANCE_M = 0.003  # let go this far over where it stood (the planner stops within 5 mm)
+# Between the table and the face the cup passes here (the grasp's heading kept): straight from the
+# grasp posture to the face the Panda's joints 2 and 5 run into their limits (measured in the sim).
+TRANSIT = np.array([0.45, -0.05, 0.30])
+# Before the grasp the hand goes to the stand-off of the taught delivery point, the cup's heading along
+# this face normal (the person's nominal one): from home that puts the wrist in the posture that reaches
+# both the cup and the face (the other one, from home straight to the cup, cannot get to the face).
+READY_FACE_NORMAL = np.array([-0.899, -0.438, 0.0])
+READY_DISTANCE_M = 0.30  # from the taught delivery point: farther than the stand-off (no mouth seen yet)
+# The hand holds the cup from the side, its 20 cm of fingers' travel across the heading, the forearm
+# 5 mm over the table: coming in along the line from the base, in the sim's layout the hand's end
+# reaches the bowl of peas; turned 30 degrees clockwise every link clears the bowls by 4 mm or more
+# (checked with PyBullet's closest points along the planned path).
+GRASP_HEADING_OFFSET_DEG = -30.0
+SETTLE_AFTER_SIP_S = 1.0  # what is still running over the rim when the cup is upright again
+TILT_EPS_DEG = 0.5
+TILT_MOUTH_MAX_AGE_S = 15.0  # s: a tilt step needs the mouth seen this recently (see _tilt)
+
+
+class DrinkState(StrEnum):
+    LOOKING = "looking_for_cup"
+    CHANGING_TOOL = "putting_spoon_away"
+    GRASPING = "grasping_cup"
+    CARRYING = "carrying_cup"
+    TO_LIPS = "cup_to_lips"
+    AT_LIPS = "cup_at_lips"
+    TILTING = "tilting_cup"
+    TILTING_BACK = "tilting_cup_back"
+    MOVING_AWAY = "cup_away_from_face"
+    RETURNING = "returning_cup"
+
+
+S = DrinkState
+_BACK = S.RETURNING
+
+STATES: tuple[StateSpec, ...] = (
+    StateSpec(S.LOOKING, "looking for the cup", busy=True, cancel_to=Core.IDLE),
+    StateSpec(S.CHANGING_TOOL, "putting the spoon in its holder", moving=True, gated=True, cancel_to=_BACK),
+    StateSpec(S.GRASPING, "finding and grasping the cup", moving=True, gated=True, cancel_to=_BACK),
+    StateSpec(
+        S.CARRYING,
+        "carrying the cup upright to the front of the face",
+        moving=True,
+        gated=True,
+        cancel_to=_BACK,
+    ),
+    StateSpec(S.TO_LIPS, "bringing the cup's rim to the lips", moving=True, gated=True, cancel_to=_BACK),
+    StateSpec(
+        S.AT_LIPS,
+        "holding the cup at the lips",
+        busy=True,
+        cancel_to=_BACK,
+        waits_for="go to tilt the cup one step, less to tilt it back, cancel to stop",
+    ),
+    StateSpec(S.TILTING, "tilting the cup", moving=True, cancel_to=_BACK),
+    StateSpec(S.TILTING_BACK, "tilting the cup back upright", moving=True, cancel_to=_BACK),
+    StateSpec(S.MOVING_AWAY, "moving the cup away from the face", moving=True, gated=True, cancel_to=_BACK),
+    # the return always finishes: cancel is refused there
+    StateSpec(S.RETURNING, "putting the cup back on the table", moving=True, gated=True),
+)
+
+SUB_TASKS: dict[StrEnum, str] = {
+    S.LOOKING: "0 look for the cup",
+    S.CHANGING_TOOL: "0 put the spoon away",
+    S.GRASPING: "1 find and grasp the cup",
+    S.CARRYING: "2 carry it upright in front of the face",
+    S.TO_LIPS: "3 rim to the lips",
+    S.AT_LIPS: "4 tilt",
+    S.TILTING: "4 tilt",
+    S.TILTING_BACK: "5 tilt back",
+    S.MOVING_AWAY: "6 move away",
+    S.RETURNING: "7 put it back and let go",
+}
+
+REFUSALS: dict[tuple[CommandKind, str], str] = {
+    (CommandKind.CANCEL, S.RETURNING): "already putting the cup back; that always finishes",
+    (CommandKind.LESS, S.TILTING): "the cup is tilting: wait until it stops, then say less",
+}
+
+
+# ---------------------------------------------------------------------- typed results
+
+
+@dataclass(frozen=True)
+class Sip(FlowResult):
+    """One sip: tilted from upright up to ``tilt_deg`` and back (or cancelled on the way)."""
+
+    event_kind: ClassVar[EventKind] = EventKind.SIP
+    drink_id: str
+    sip_index: int
+    tilt_deg: float
+    tilts: int  # the go's it took
+    duration_s: float
+    result: str  # "sipped" | "cancelled"
+    source: str  # the command that started the sip
+    command_id: int
+    mouth_estimate: list[float] | None
+    truth: dict[str, Any] = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------- perception (replaceable)
+
+
+class DrinkSensing(Protocol):
+    """What the flow sees: the cup on the table, and the mouth while the cup may hide it."""
+
+    async def find_cup(self, ctx: FlowContext) -> CupSighting | None: ...
+
+    async def calibrate_mouth(self, ctx: FlowContext) -> None:
+        """The per-user offset from one unoccluded frame (BadInput saying why it failed)."""
+
+    async def track_mouth(self, ctx: FlowContext) -> None:
+        """Keep the mouth estimate fresh until cancelled."""
+
+    def mouth(self, now: float, max_age: float) -> PlaneMouth | None: ...
+
+
+class CameraSensing:
+    """The robot's cameras: the workspace camera for the cup, the scene camera for the mouth."""
+
+    def __init__(self) -> None:
+        self.occluded = OccludedMouth()
+
+    async def find_cup(self, ctx: FlowContext) -> CupSighting | None:
+        start = ctx.now()
+        ctx.set_camera("workspace", 2.0)
+        try:
+            frame = await ctx.fresh_frame("workspace", start)
+            return await ctx.off_loop(find_cup, frame)
+        finally:
+            ctx.set_camera("workspace", 0.0)
+
+    async def calibrate_mouth(self, ctx: FlowContext) -> None:
+        ctx.set_camera("scene", ctx.config.vision.scene_rate_hz)
+        frame = await ctx.fresh_frame("scene", ctx.now())
+        await ctx.off_loop(self.occluded.calibrate, frame)
+
+    async def track_mouth(self, ctx: FlowContext) -> None:
+        ctx.set_camera("scene", ctx.config.vision.scene_rate_hz)
+        after = ctx.now()
+        while True:
+            frame = await ctx.fresh_frame("scene", after)
+            after = frame.stamp
+            with contextlib.suppress(BadInput):
+                await ctx.off_loop(self.occluded.estimate, frame)
+
+    def mouth(self, now: float, max_age: float) -> PlaneMouth | None:
+        return self.occluded.latest(now, max_age)
+
+
+# ---------------------------------------------------------------------- ground truth (evaluation)
+
+
+def _cup_truth(ctx: FlowContext) -> Any | None:
+    """The sim's CupTruth (evaluation only: it goes on results, never into a decision)."""
+    truth = ctx.ground_truth
+    snapshot = getattr(truth, "snapshot", None)
+    return getattr(snapshot(), "cup", None) if callable(snapshot) else None
+
+
+# ---------------------------------------------------------------------- the flow
+
+
+@dataclass
+class SipRun:
+    index: int
+    started: float
+    source: str
+    command_id: int
+    tilts: int = 0
+    max_tilt: float = 0.0
+    truth_start: tuple[float, float] | None = None
+
+
+@dataclass
+class DrinkRun:
+    drink_id: str
+    started: float
+    source: str
+    command_id: int
+    cup: CupSighting | None = None
+    approach: FloatArray | None = None  # horizontal unit: the line from the base to the cup
+    sips: list[dict[str, Any]] = field(default_factory=list)
+    sip: SipRun | None = None
+    result: str = ""
+
+
+def _rounded(v: FloatArray) -> list[float]:
+    return [round(float(x), 4) for x in v]
+
+
+class DrinkFlow(Flow):
+    name = "drink"
+    states = STATES
+    commands = frozenset({CommandKind.DRINK, CommandKind.LESS})
+    hold_cancel_to = S.RETURNING
+    refusals = REFUSALS
+    options = frozenset({"drink_sensing"})
+
+    def __init__(self, ctx: FlowContext, *, drink_sensing: DrinkSensing | None = None) -> None:
+        super().__init__(ctx)
+        self.sensing: DrinkSensing = drink_sensing or CameraSensing()
+        self.run: DrinkRun | None = None
+        self.tilt_deg = 0.0
+        self.last: DrinkRun | None = None
+        self._command: Command | None = None  # the command that led to the state being entered
+
+    # ------------------------------------------------------------------ declarations
+
+    def transitions(self) -> list[Transition]:
+        holding_cup = self._holding_cup
+        return [
+            transition("drink", Core.IDLE, S.RETURNING, holding_cup),  # after an e-stop: put it back first
+            transition("drink", Core.IDLE, S.LOOKING),
+            transition("cancel", Core.IDLE, S.RETURNING, holding_cup),
+            transition("go", S.AT_LIPS, S.TILTING),
+            transition("less", S.AT_LIPS, S.TILTING_BACK, lambda: self.tilt_deg > TILT_EPS_DEG),
+            transition("less", S.AT_LIPS, S.MOVING_AWAY),  # upright already: no sip wanted
+            # the flow's own triggers, fired when a step finishes
+            transition("no_cup", S.LOOKING, Core.IDLE),
+            transition("cup_found", S.LOOKING, S.GRASPING),
+            transition("spoon_in_hand", S.LOOKING, S.CHANGING_TOOL),
+            transition("spoon_away", S.CHANGING_TOOL, S.GRASPING),
+            transition("grasped", S.GRASPING, S.CARRYING),
+            transition("missed", S.GRASPING, S.RETURNING),
+            transition("at_standoff", S.CARRYING, S.TO_LIPS),
+            transition("at_lips", S.TO_LIPS, S.AT_LIPS),
+            transition("tilted", S.TILTING, S.AT_LIPS),
+            transition("upright", S.TILTING_BACK, S.MOVING_AWAY),
+            transition("away", S.MOVING_AWAY, S.RETURNING),
+            transition("face_lost", [S.CARRYING, S.TO_LIPS, S.AT_LIPS, S.TILTING], S.RETURNING),
+            transition("returned", S.RETURNING, Core.IDLE),
+        ]
+
+    def step(self, state: StrEnum) -> Step | None:
+        steps: dict[StrEnum, Step] = {
+            S.LOOKING: self._look,
+            S.CHANGING_TOOL: self._put_spoon_away,
+            S.GRASPING: self._grasp,
+            S.CARRYING: self._carry_to_face,
+            S.TO_LIPS: self._to_lips,
+            S.AT_LIPS: self._at_lips,
+            S.TILTING: self._tilt,
+            S.TILTING_BACK: self._tilt_back,
+            S.MOVING_AWAY: self._move_away,
+            S.RETURNING: self._return,
+        }
+        return steps.get(state)
+
+    def prepare(self, command: Command) -> CommandKind | Outcome | None:
+        state = self.ctx.state
+        if command.kind is CommandKind.DRINK and state is Core.IDLE:
+            self._command = command
+        if command.kind is CommandKind.GO and state is S.AT_LIPS:
+            settings = self.ctx.settings
+            if self.tilt_deg >= settings.drink_tilt_max_deg - TILT_EPS_DEG:
+                return (
+                    False,
+                    f"the cup is at its maximum tilt ({self.tilt_deg:.0f} of "
+                    f"{settings.drink_tilt_max_deg:.0f} degrees): say less to tilt it back, or cancel",
+                    "tilt_max",
+                )
+            self._command = command
+        if command.kind is CommandKind.LESS and state not in {s.state for s in STATES}:
+            return None  # not drinking: the feed flow's bite size
+        return None
+
+    def entered(self, before: StrEnum, after: StrEnum, trigger: str) -> None:
+        if trigger == "drink" and after is S.LOOKING:
+            command = self._command
+            self.run = DrinkRun(
+                drink_id=f"drink-{uuid.uuid4().hex[:12]}",
+                started=self.ctx.now(),
+                source=command.source.value if command else "",
+                command_id=command.id if command else 0,
+            )
+            self.tilt_deg = 0.0
+        if trigger in ("cancel", "face_lost", "missed") and self.run is not None:
+            self.run.result = {"cancel": "cancelled", "face_lost": "face_lost", "missed": "missed"}[trigger]
+
+    def waiting_for(self, state: StrEnum) -> str | None:
+        if state is not S.AT_LIPS:
+            return None
+        s = self.ctx.settings
+        if self.tilt_deg >= s.drink_tilt_max_deg - TILT_EPS_DEG:
+            return f"less to tilt the cup back (it is at its maximum, {self.tilt_deg:.0f} degrees), or cancel"
+        return (
+            f"go to tilt the cup {s.drink_tilt_step_deg:.0f} degrees more (now {self.tilt_deg:.0f} of "
+            f"{s.drink_tilt_max_deg:.0f}), less to tilt it back, cancel to stop"
+        )
+
+    def run_id(self) -> str | None:
+        return self.run.drink_id if self.run else None
+
+    def status_fields(self) -> dict[str, Any]:
+        run = self.run or self.last
+        cup = run.cup if run is not None else None
+        return {
+            "drink": {
+                "drink_id": None if run is None else run.drink_id,
+                "sub_task": SUB_TASKS.get(self.ctx.state),
+                "tilt_deg": round(self.tilt_deg, 1),
+                "tilt_max_deg": self.ctx.settings.drink_tilt_max_deg,
+                "sips": [] if run is None else list(run.sips),
+                "cup": None
+                if cup is None
+                else {"position": _rounded(cup.axis_top), "bbox_px": list(cup.bbox_px), "stamp": cup.stamp},
+            }
+        }
+
+    # ------------------------------------------------------------------ geometry of this robot
+
+    def _frame(self, name: ToolName) -> FloatArray:
+        frame = self.ctx.driver_info.tools.get(name)
+        if frame is None:
+            raise SafetyFault(f"this robot has no {name.value} tool point: it cannot hold a cup")
+        return np.asarray(frame.offset, dtype=float)
+
+    @property
+    def rim_kin(self) -> KinematicModel:
+        return with_tool(self.ctx.kin, self.ctx.driver_info.tools[ToolName.CUP_RIM])
+
+    def _rim_from_axis(self) -> tuple[float, float]:
+        """(cup radius, rim height over the grasp point), from the rim and grasp tool frames: the grasp
+        point is on the cup's axis, the rim pivot on the rim, both in the hand."""
+        rim, grasp = self._frame(ToolName.CUP_RIM), self._frame(ToolName.GRASP)
+        v = rim[:3, :3].T @ (rim[:3, 3] - grasp[:3, 3])
+        return float(v[0]), float(v[2])
+
+    def _rim_pose(self) -> FloatArray:
+        return self.rim_kin.tool_pose(self.ctx.joint_positions())
+
+    def _holding_cup(self) -> bool:
+        state = tools.holding(self.ctx)
+        return state.result is GripResult.HOLDING and state.holding is not ToolName.SPOON
+
+    def _require_run(self) -> DrinkRun:
+        if self.run is None:
+            raise SafetyFault("no drink is under way")
+        return self.run
+
+    async def _rim_move(self, name: str, goal: GoalProvider, **kwargs: Any) -> MotionResult | None:
+        step = await self.ctx.move(self.ctx.motion(name, goal, tool=ToolName.CUP_RIM, **kwargs))
+        return step.result
+
+    async def _rim_checked(self, name: str, goal: GoalProvider, **kwargs: Any) -> None:
+        await self.ctx.go_checked(name, goal, tool=ToolName.CUP_RIM, **kwargs)
+
+    async def _carry_line(
+        self, name: str, goal_position: FloatArray, quaternion: FloatArray
+    ) -> MotionResult | None:
+        """Upright along the straight line to ``goal_position``, waypoint by waypoint."""
+        spacing = self.ctx.config.drink.waypoint_spacing_m
+        start = self._rim_pose()[:3, 3]
+        waypoints = carry_waypoints(start, goal_position, spacing)
+        rim_kin = self.rim_kin
+        goal = WaypointGoal(
+            waypoints, quaternion, lambda: rim_kin.tool_pose(self.ctx.joint_positions())[:3, 3], spacing
+        )
+        return await self._rim_move(name, goal)
+
+    async def _carry_checked(self, name: str, goal_position: FloatArray, quaternion: FloatArray) -> None:
+        result = await self._carry_line(name, goal_position, quaternion)
+        if result is not MotionResult.REACHED:
+            raise SafetyFault(f"{name}: {result.value if result else 'no result'}")
+
+    # ------------------------------------------------------------------ the mouth
+
+    def _fresh_mouth(self) -> PlaneMouth | None:
+        return self.sensing.mouth(self.ctx.now(), self.ctx.config.safety.mouth_max_age_s)
+
+    def _toward_face(self, pose_of: Callable[[PlaneMouth], tuple[FloatArray, FloatArray]]) -> GoalProvider:
+        """A goal that follows the mouth, and is None (the motion holds) without a fresh estimate."""
+
+        def goal(_now: float) -> tuple[FloatArray, FloatArray] | None:
+            mouth = self._fresh_mouth()
+            return None if mouth is None else pose_of(mouth)
+
+        return goal
+
+    @contextlib.asynccontextmanager
+    async def _tracking(self) -> AsyncIterator[None]:
+        task = asyncio.get_running_loop().create_task(
+            self.sensing.track_mouth(self.ctx), name="feedd-drink-mouth"
+        )
+        try:
+            yield
+        finally:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+
+    async def _wait_for_mouth(self, within_s: float) -> PlaneMouth | None:
+        deadline = self.ctx.now() + within_s
+        while self.ctx.now() < deadline:
+            mouth = self._fresh_mouth()
+            if mouth is not None:
+                return mouth
+            await self.ctx.timers.next_tick()
+        return None
+
+    async def _face_lost(self, what: str) -> None:
+        self.ctx.report_fault("face_lost", f"{what}: no fresh mouth estimate; the cup goes back")
+        await self.ctx.fire("face_lost")
+
+    # ------------------------------------------------------------------ the steps
+
+    async def _look(self) -> None:
+        ctx = self.ctx
+        run = self._require_run()
+        try:
+            sighting = await self.sensing.find_cup(ctx)
+        except BadInput:
+            sighting = None
+        if sighting is None:
+            reason = "there is no cup in view on the table"
+            command = self._command
+            if command is not None:
+                # The drink is refused: nothing moved. Logged as every refusal is (a COMMAND event).
+                refused = CommandResult(command, False, Core.IDLE.value, Core.IDLE.value, reason, "no_cup")
+                ctx.publish(EventKind.COMMAND, **refused.as_dict())
+            self.run = None
+            await ctx.fire("no_cup")
+            return
+        run.cup = sighting
+        heading = math.atan2(sighting.axis_top[1], sighting.axis_top[0]) + math.radians(
+            GRASP_HEADING_OFFSET_DEG
+        )
+        run.approach = np.array([math.cos(heading), math.sin(heading), 0.0])
+        ctx.publish(
+            EventKind.PERCEPTION,
+            sensor="workspace",
+            found=True,
+            cup=_rounded(sighting.axis_top),
+            bbox_px=list(sighting.bbox_px),
+            frame_stamp=sighting.stamp,
+        )
+        if tools.holding(ctx).holding is ToolName.SPOON:
+            await ctx.next("spoon_in_hand", S.CHANGING_TOOL)
+        else:
+            await ctx.next("cup_found", S.GRASPING)
+
+    async def _put_spoon_away(self) -> None:
+        await tools.put_spoon_away(self.ctx)
+        await self.ctx.next("spoon_away", S.GRASPING)
+
+    def _ready_pose(self) -> tuple[FloatArray, FloatArray]:
+        return standoff_pose(self.ctx.fallback_mouth(), READY_FACE_NORMAL, READY_DISTANCE_M)
+
+    def _grasp_rim(self, run: DrinkRun) -> tuple[FloatArray, FloatArray]:
+        """Where the rim pivot is when the fingers are round the cup: the rim point on the line from the
+        base through the cup's axis (the far side from the palm)."""
+        if run.cup is None or run.approach is None:
+            raise SafetyFault("no cup was seen")
+        radius, _ = self._rim_from_axis()
+        return run.cup.axis_top + radius * run.approach, upright_toward(run.approach)
+
+    async def _grasp(self) -> None:
+        ctx = self.ctx
+        run = self._require_run()
+        at, quaternion = self._grasp_rim(run)
+        assert run.approach is not None
+        opened = await ctx.release()
+        if opened.result is GripResult.FAILED:
+            raise SafetyFault("the gripper did not open")
+        home = ctx.kin.tool_pose(ctx.home_q)[:3, 3]
+        if float(np.linalg.norm(ctx.tool_position() - home)) > 0.02:
+            await ctx.go_checked("home", ctx.home_goal())  # from the spoon holder, home first
+        await self._rim_checked("ready", fixed_goal(*self._ready_pose()))
+        await self._carry_checked("to_transit", TRANSIT, quaternion)
+        pre = at - PRE_GRASP_M * run.approach
+        await self._rim_checked("above_cup", fixed_goal(pre + np.array([0.0, 0.0, ABOVE_PRE_M]), quaternion))
+        await self._carry_checked("to_cup", pre, quaternion)
+        await self._carry_checked("round_cup", at, quaternion)
+        state = await ctx.grasp()
+        ctx.publish_result(
+            tools.ToolChange(ToolName.CUP_RIM.value, "take_cup", state.result.value, state.width)
+        )
+        if state.result is GripResult.FAILED:
+            raise SafetyFault("the gripper failed while closing on the cup")
+        if state.result is not GripResult.HOLDING:
+            ctx.report_fault("cup_missed", "the fingers closed on nothing: the cup was not where it was seen")
+            await ctx.fire("missed")
+            return
+        await self._carry_checked("lift_cup", at + np.array([0.0, 0.0, LIFT_M]), quaternion)
+        await ctx.next("grasped", S.CARRYING)
+
+    async def _carry_to_face(self) -> None:
+        ctx = self.ctx
+        run = self._require_run()
+        assert run.approach is not None
+        try:
+            await self.sensing.calibrate_mouth(ctx)  # the cup is far from the face: the mouth is in view
+        except BadInput as err:
+            await self._face_lost(f"calibrating the mouth ({err.message})")
+            return
+        async with self._tracking():
+            await self._carry_checked("to_transit", TRANSIT, upright_toward(run.approach))
+            mouth = await self._wait_for_mouth(ctx.config.safety.face_lost_retreat_s)
+            if mouth is None:
+                await self._face_lost("carrying the cup")
+                return
+            standoff = ctx.config.drink.standoff_m
+            position, quaternion = standoff_pose(mouth.position, mouth.face_normal, standoff)
+            ctx.publish(
+                EventKind.PERCEPTION,
+                sensor="scene",
+                found=True,
+                mouth=_rounded(mouth.position),
+                method="plane",
+                face_normal=_rounded(mouth.face_normal),
+                standoff=_rounded(position),
+                frame_stamp=mouth.stamp,
+            )
+            result = await self._carry_line("to_standoff", position, quaternion)
+        if result is MotionResult.GOAL_LOST:
+            await self._face_lost("carrying the cup")
+        elif result is MotionResult.REACHED:
+            await ctx.next("at_standoff", S.TO_LIPS)
+        else:
+            raise SafetyFault(f"to_standoff: {result.value if result else 'no result'}")
+
+    async def _to_lips(self) -> None:
+        ctx = self.ctx
+        async with self._tracking():
+            if await self._wait_for_mouth(ctx.config.safety.face_lost_retreat_s) is None:
+                await self._face_lost("bringing the cup to the lips")
+                return
+            goal = self._toward_face(lambda m: lips_pose(m.position, m.face_normal))
+            result = await self._rim_move("to_lips", goal, lost_grace=ctx.config.safety.face_lost_retreat_s)
+        if result is MotionResult.REACHED:
+            await ctx.fire("at_lips")
+        elif result is MotionResult.GOAL_LOST:
+            await self._face_lost("bringing the cup to the lips")
+        else:
+            raise SafetyFault(f"to_lips: {result.value if result else 'no result'}")
+
+    async def _at_lips(self) -> None:
+        """Hold still at the lips, keeping the mouth estimate fresh for the next tilt."""
+        async with self._tracking():
+            await asyncio.Event().wait()
+
+    def _upright(self) -> FloatArray:
+        """The upright orientation with the rim's current heading (the tilt's axis is kept)."""
+        rotation = self._rim_pose()[:3, :3]
+        return upright_toward(horizontal_normal(rotation[:, 0]))
+
+    async def _tilt(self) -> None:
+        ctx = self.ctx
+        run = self._require_run()
+        s = ctx.settings
+        target = min(self.tilt_deg + s.drink_tilt_step_deg, s.drink_tilt_max_deg)
+        if run.sip is None:
+            command = self._command
+            truth = _cup_truth(ctx)
+            run.sip = SipRun(
+                index=len(run.sips) + 1,
+                started=ctx.now(),
+                source=command.source.value if command else "",
+                command_id=command.id if command else 0,
+                truth_start=None if truth is None else (truth.ml_drunk, truth.ml_spilled),
+            )
+        sip = run.sip
+        async with self._tracking():
+            # The tilt turns the cup about the rim at the lips: it does not move toward the face, and
+            # the cup and the hand hide more of the face as it tilts. It needs the mouth seen within
+            # TILT_MOUTH_MAX_AGE_S (a sip's length), not within mouth_max_age_s.
+            recent = self.sensing.mouth(ctx.now(), TILT_MOUTH_MAX_AGE_S)
+            if recent is None:
+                await self._face_lost("tilting the cup")
+                return
+            pivot = self._rim_pose()[:3, 3]
+            goal = TiltGoal(pivot, self._upright(), self.tilt_deg, target, ctx.config.drink.tilt_speed_dps)
+            result = await self._rim_move("tilt", goal)
+        self.tilt_deg = tilt_of(self._rim_pose()[:3, :3])
+        sip.tilts += 1
+        sip.max_tilt = max(sip.max_tilt, self.tilt_deg)
+        if result is not MotionResult.REACHED:
+            raise SafetyFault(f"tilt: {result.value if result else 'no result'}")
+        await ctx.fire("tilted")
+
+    async def _upright_again(self) -> None:
+        """Tilt back to upright about the rim (never needs the mouth: it moves away from pouring)."""
+        ctx = self.ctx
+        current = tilt_of(self._rim_pose()[:3, :3])
+        if current > TILT_EPS_DEG:
+            pivot = self._rim_pose()[:3, 3]
+            goal = TiltGoal(pivot, self._upright(), current, 0.0, ctx.config.drink.tilt_speed_dps * 2)
+            await self._rim_checked("tilt_back", goal)
+        self.tilt_deg = tilt_of(self._rim_pose()[:3, :3])
+
+    def _end_sip(self, result: str) -> None:
+        run = self.run
+        if run is None or run.sip is None:
+            return
+        sip, run.sip = run.sip, None
+        truth = _cup_truth(self.ctx)
+        fields: dict[str, Any] = {}
+        if truth is not None and sip.truth_start is not None:
+            fields = {
+                "ml": round(truth.ml_drunk - sip.truth_start[0], 1),
+                "spilled_ml": round(truth.ml_spilled - sip.truth_start[1], 1),
+            }
+        mouth = self._fresh_mouth()
+        result_event = Sip(
+            drink_id=run.drink_id,
+            sip_index=sip.index,
+            tilt_deg=round(sip.max_tilt, 1),
+            tilts=sip.tilts,
+            duration_s=round(self.ctx.now() - sip.started, 2),
+            result=result,
+            source=sip.source,
+            command_id=sip.command_id,
+            mouth_estimate=None if mouth is None else _rounded(mouth.position),
+            truth=fields,
+        )
+        run.sips.append(result_event.as_event())
+        self.ctx.publish_result(result_event)
+
+    async def _tilt_back(self) -> None:
+        await self._upright_again()
+        await self.ctx.timers.sleep(SETTLE_AFTER_SIP_S)
+        self._end_sip("sipped")
+        await self.ctx.next("upright", S.MOVING_AWAY)
+
+    async def _away_from_face(self) -> None:
+        """Back along the rim's heading to the stand-off distance from where the rim is, upright."""
+        rim = self._rim_pose()
+        heading = horizontal_normal(rim[:3, 0])
+        back = rim[:3, 3] - self.ctx.config.drink.standoff_m * heading
+        await self._carry_checked("away_from_face", back, upright_toward(heading))
+
+    async def _move_away(self) -> None:
+        await self._away_from_face()
+        await self.ctx.next("away", S.RETURNING)
+
+    def _near_face(self) -> bool:
+        """The rim is closer to the mouth (last seen, however long ago) than the stand-off."""
+        rim = self._rim_pose()[:3, 3]
+        seen = self.sensing.mouth(self.ctx.now(), float("inf"))
+        face = seen.position if seen is not None else self.ctx.face_point(self.ctx.now())
+        limit = self.ctx.config.drink.standoff_m - 0.02
+        return face is not None and float(np.linalg.norm(rim - face)) < limit
+
+    async def _return(self) -> None:
+        """From wherever the drink stopped: upright, away from the face, the cup back where it was
+        taken and let go, the hand away from it, home. Never opens the fingers in mid-air."""
+        ctx = self.ctx
+        run = self.run
+        cancelled = run is not None and run.result in ("cancelled", "face_lost")
+        held = tools.holding(ctx)
+        if held.holding is ToolName.SPOON:
+            await ctx.go_checked(
+                "up", fixed_goal(ctx.tool_position() + np.array([0.0, 0.0, 0.08]), _current_quat(ctx))
+            )
+        elif held.result is GripResult.HOLDING:
+            await self._upright_again()
+            if run is not None and run.sip is not None:
+                await ctx.timers.sleep(SETTLE_AFTER_SIP_S)
+                self._end_sip("cancelled" if cancelled else "sipped")
+            if self._near_face():
+                await self._away_from_face()
+            await self._put_back(run)
+        elif run is not None and run.cup is not None and run.approach is not None:
+            # Empty hand near the cup (a cancel during the grasp): out the way the fingers came in.
+            rim = self._rim_pose()[:3, 3]
+            at, quaternion = self._grasp_rim(run)
+            if float(np.linalg.norm(rim - at)) < PRE_GRASP_M + 0.03:
+                pre = at - PRE_GRASP_M * run.approach
+                await self._carry_checked("off_cup", pre, quaternion)
+                await self._carry_checked("up_from_cup", pre + np.array([0.0, 0.0, ABOVE_PRE_M]), quaternion)
+        if held.holding is not ToolName.SPOON and run is not None and run.cup is not None:
+            # Back the way the hand came: the transit, the ready pose, then home.
+            if float(np.linalg.norm(self._rim_pose()[:3, 3] - TRANSIT)) > 0.02:
+                heading = upright_toward(horizontal_normal(self._rim_pose()[:3, 0]))
+                await self._carry_checked("to_transit", TRANSIT, heading)
+            await self._rim_checked("ready", fixed_goal(*self._ready_pose()))
+        step = await ctx.move(ctx.motion("home", ctx.home_goal()))
+        if step.result is not MotionResult.REACHED:
+            raise SafetyFault(f"could not get back home: {step.result}")
+        ctx.arm_home()
+        if run is not None:
+            ctx.publish(
+                EventKind.TOOL,
+                tool=ToolName.CUP_RIM.value,
+                action="drink_done",
+                result=run.result or "done",
+                width=tools.holding(ctx).width,
+            )
+        self.last, self.run = run, None
+        self.tilt_deg = 0.0
+        await ctx.fire("returned")
+
+    async def _put_back(self, run: DrinkRun | None) -> None:
+        """Carry the cup upright to over where it stood, lower it onto the table, let go, back off."""
+        ctx = self.ctx
+        rim = self._rim_pose()
+        if run is None or run.cup is None or run.approach is None:
+            # A cup held with no record of where it stood (after a restart): down where it is, slowly.
+            raise SafetyFault("a cup is held but it is not known where it stood: put it down by hand")
+        at, quaternion = self._grasp_rim(run)
+        if rim[0, 3] > TRANSIT[0] or rim[2, 3] > at[2] + LIFT_M + 0.05:
+            await self._carry_checked("to_transit", TRANSIT, upright_toward(run.approach))
+        await self._carry_checked("over_spot", at + np.array([0.0, 0.0, LIFT_M]), quaternion)
+        await self._carry_checked("put_down", at + np.array([0.0, 0.0, PUT_DOWN_CLEARANCE_M]), quaternion)
+        state = await ctx.release()
+        ctx.publish_result(
+            tools.ToolChange(ToolName.CUP_RIM.value, "put_back_cup", state.result.value, state.width)
+        )
+        if state.result is GripResult.FAILED:
+            raise SafetyFault("the gripper did not open to let the cup go")
+        await self._carry_checked("off_cup", at - PRE_GRASP_M * run.approach, quaternion)
+        up = at - PRE_GRASP_M * run.approach + np.array([0.0, 0.0, ABOVE_PRE_M])
+        await self._carry_checked("up_from_cup", up, quaternion)
+
+    def shutdown(self) -> None:
+        self.run = None
+
+
+def _current_quat(ctx: FlowContext) -> FloatArray:
+    return matrix_to_quat(ctx.kin.tool_pose(ctx.joint_positions())[:3, :3])
+
+
+FLOW = DrinkFlow

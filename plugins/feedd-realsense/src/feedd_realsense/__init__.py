@@ -1,0 +1,1 @@
+"""feedd camera plugin: Intel RealSense RGB-D cameras through pyrealsense2."""

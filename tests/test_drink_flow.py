@@ -1,0 +1,310 @@
+"""The drink flow's machine on the kinematic fake (tests/fakes.py), with the sim's tool frames and a
+fake cup and mouth (the drink's perception is replaced through its ``drink_sensing`` option): every
+sub-task waits for go in step autonomy, each go tilts one step and a go at the maximum is refused,
+less tilts back and ends the sip, a drink without a cup is refused, bite autonomy runs to the lips on
+one command, a stale mouth moves nothing toward the face, cancel puts the cup back."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import AsyncIterator
+from dataclasses import replace
+from enum import StrEnum
+from typing import Any
+
+import numpy as np
+import pytest
+
+from feedd.commands import Command, CommandKind, CommandResult, CommandSource
+from feedd.drivers.protocol import Driver, GripperState, GripResult, ToolName
+from feedd.events import EventBus, EventKind
+from feedd.flows import drink
+from feedd.flows.drink import DrinkFlow, DrinkState
+from feedd.motion.tools import with_tool
+from feedd.runtime.context import FlowContext
+from feedd.runtime.machine import Core
+from feedd.runtime.runtime import Runtime
+from feedd.vision.cup import CupSighting
+from feedd.vision.face import FaceBox
+from feedd.vision.occluded_mouth import PlaneMouth
+from sim.kinematics import shared_kinematics
+from sim.tools import tool_frames
+from tests.fakes import FakeArm, fake_driver, make_config
+
+S = DrinkState
+CUP_TOP = np.array([0.24, -0.44, 0.22])  # the rim's centre, as the sim's cup on its stand
+MOUTH = np.array([0.72, 0.10, 0.40])
+FACE_NORMAL = np.array([-math.cos(math.radians(26)), -math.sin(math.radians(26)), 0.0])
+
+
+class CupArm(FakeArm):
+    """The fake arm, and a cup: closing with the fingers round it (the rim pivot within 1.5 cm of the
+    grasp's) holds it; opening lets it go where it is (on the stand only when the rim is there)."""
+
+    def __init__(self, arm: FakeArm) -> None:
+        self.__dict__.update(arm.__dict__)
+        # The sim's Panda model, whose tool frames these are (the fake's own model has no cup frames).
+        self._kin = shared_kinematics()  # type: ignore[assignment]
+        self.cup_at_grasp: np.ndarray | None = None
+        self.cup_held = False
+        self.cup_dropped_in_air = False
+
+    def rim(self) -> np.ndarray:
+        kin = with_tool(self.kinematics, tool_frames()[ToolName.CUP_RIM])
+        return kin.tool_pose(self.q)[:3, 3]
+
+    async def grasp(self, width: float = 0.0, force: float = 20.0) -> GripperState:
+        free = self.cup_at_grasp is not None and not self.cup_held and self._gripper.holding is None
+        if free and float(np.linalg.norm(self.rim() - self.cup_at_grasp)) < 0.015:
+            self.cup_held = True
+            self._gripper = GripperState(GripResult.HOLDING, 0.076)
+            await asyncio.sleep(0)
+            return self._gripper
+        return await super().grasp(width, force)
+
+    async def release(self, width: float = 0.08) -> GripperState:
+        if self.cup_held:
+            self.cup_held = False
+            if self.cup_at_grasp is None or float(np.linalg.norm(self.rim() - self.cup_at_grasp)) > 0.01:
+                self.cup_dropped_in_air = True
+        return await super().release(width)
+
+
+class FakeSensing:
+    """The cup where it stands and a mouth stamped now (or, with ``mouth_fresh`` False, never again)."""
+
+    def __init__(self) -> None:
+        self.cup: CupSighting | None = CupSighting(
+            CUP_TOP.copy(), 3000, (30, 110, 86, 80), (70.0, 150.0), 0.0
+        )
+        self.mouth_fresh = True
+        self.calibrated = 0
+        self._now = 0.0
+
+    async def find_cup(self, ctx: FlowContext) -> CupSighting | None:
+        self._now = ctx.now()
+        return None if self.cup is None else replace(self.cup, stamp=ctx.now())
+
+    async def calibrate_mouth(self, ctx: FlowContext) -> None:
+        self.calibrated += 1
+
+    async def track_mouth(self, ctx: FlowContext) -> None:
+        while True:
+            if self.mouth_fresh:
+                self._now = ctx.now()
+            await ctx.timers.next_tick()
+
+    def mouth(self, now: float, max_age: float) -> PlaneMouth | None:
+        if not self.mouth_fresh or now - self._now > max_age:
+            return None
+        return PlaneMouth(MOUTH.copy(), FACE_NORMAL.copy(), self._now, FaceBox(100, 60, 80, 80), True)
+
+
+def _driver(config: Any) -> tuple[Driver, CupArm]:
+    driver, _world = fake_driver(config)
+    arm = CupArm(driver.arm)  # type: ignore[arg-type]
+    _world.arm = arm
+    info = replace(driver.info, tools=tool_frames())
+    return replace(driver, arm=arm, info=info), arm
+
+
+@pytest.fixture
+async def drinking(
+    request: pytest.FixtureRequest,
+) -> AsyncIterator[tuple[Runtime, CupArm, FakeSensing, list[Any]]]:
+    meal = getattr(request, "param", {"autonomy": "step"})
+    # A long watchdog: logic on a shared machine (the gradient planner steps are the CPU here).
+    config = make_config(drink_tilt_step_deg=30.0, drink_tilt_max_deg=60.0, **meal)
+    driver, arm = _driver(config)
+    bus = EventBus(driver.clock.now)
+    events: list[Any] = []
+    bus.listen(events.append)
+    sensing = FakeSensing()
+    runtime = Runtime(driver, config, bus, lockstep=True, flows=(DrinkFlow,), drink_sensing=sensing)
+    flow = runtime.flows[0]
+    assert isinstance(flow, DrinkFlow)
+    # The cup's grasp, from the flow's own geometry (the fake has no cup to find).
+    heading = math.atan2(CUP_TOP[1], CUP_TOP[0]) + math.radians(drink.GRASP_HEADING_OFFSET_DEG)
+    radius, _ = flow._rim_from_axis()
+    arm.cup_at_grasp = CUP_TOP + radius * np.array([math.cos(heading), math.sin(heading), 0.0])
+    await runtime.start()
+    yield runtime, arm, sensing, events
+    await runtime.stop()
+
+
+async def _until(runtime: Runtime, *states: StrEnum, ticks: int = 60_000) -> StrEnum:
+    for _ in range(ticks):
+        if runtime.state in states:
+            return runtime.state
+        assert runtime.state is not Core.FAULT, runtime.fault_message
+        await runtime.timers.next_tick()
+    raise AssertionError(f"never reached {states}; in {runtime.state}")
+
+
+async def _submit(runtime: Runtime, kind: CommandKind) -> CommandResult:
+    return await runtime.submit(Command(kind, CommandSource.HTTP))
+
+
+def _moved(arm: CupArm, before: np.ndarray) -> float:
+    return float(np.max(np.abs(arm.q - before)))
+
+
+async def test_step_autonomy_gates_every_sub_task_and_tilts_in_steps(
+    drinking: tuple[Runtime, CupArm, FakeSensing, list[Any]],
+) -> None:
+    runtime, arm, sensing, events = drinking
+    assert (await _submit(runtime, CommandKind.DRINK)).accepted
+    gated = []
+    for expected in (S.CHANGING_TOOL, S.GRASPING, S.CARRYING, S.TO_LIPS):
+        await _until(runtime, Core.AWAITING_GO)
+        gated.append(runtime.pending)
+        before = arm.q.copy()
+        for _ in range(30):
+            await runtime.timers.next_tick()
+        assert _moved(arm, before) < 1e-6, f"nothing moves before the go for {expected}"
+        assert (await _submit(runtime, CommandKind.GO)).accepted
+    assert gated == [S.CHANGING_TOOL, S.GRASPING, S.CARRYING, S.TO_LIPS], "the spoon away first"
+    assert arm.cup_held and sensing.calibrated == 1
+    await _until(runtime, S.AT_LIPS)
+    assert "go to tilt" in runtime.status()["waiting_for"]
+    for step in (1, 2):
+        assert (await _submit(runtime, CommandKind.GO)).accepted
+        await _until(runtime, S.AT_LIPS)
+        assert runtime.status()["drink"]["tilt_deg"] == pytest.approx(30.0 * step, abs=2.5)
+    before = arm.q.copy()
+    refused = await _submit(runtime, CommandKind.GO)
+    assert not refused.accepted and refused.code == "tilt_max" and "maximum tilt" in refused.reason
+    for _ in range(30):
+        await runtime.timers.next_tick()
+    assert _moved(arm, before) < 1e-6 and runtime.state is S.AT_LIPS, "a refused go moves nothing"
+    logged = [e.data for e in events if e.kind is EventKind.COMMAND and not e.data["accepted"]]
+    assert logged and logged[-1]["code"] == "tilt_max", "the refusal is in the log"
+    assert (await _submit(runtime, CommandKind.LESS)).accepted
+    await _until(runtime, Core.AWAITING_GO)
+    sips = [e.data for e in events if e.kind is EventKind.SIP]
+    assert len(sips) == 1 and sips[0]["result"] == "sipped" and sips[0]["tilts"] == 2
+    assert sips[0]["tilt_deg"] == pytest.approx(60.0, abs=2.5) and sips[0]["source"] == "http"
+    assert runtime.status()["drink"]["tilt_deg"] == pytest.approx(0.0, abs=1.0)
+    assert runtime.pending is S.MOVING_AWAY
+    assert (await _submit(runtime, CommandKind.GO)).accepted
+    await _until(runtime, Core.AWAITING_GO)
+    assert runtime.pending is S.RETURNING
+    assert (await _submit(runtime, CommandKind.GO)).accepted
+    await _until(runtime, Core.IDLE)
+    assert not arm.cup_held and not arm.cup_dropped_in_air, "put back on its stand, then let go"
+
+
+async def test_a_drink_with_no_cup_in_view_is_refused_and_nothing_moves(
+    drinking: tuple[Runtime, CupArm, FakeSensing, list[Any]],
+) -> None:
+    runtime, arm, sensing, events = drinking
+    sensing.cup = None
+    before = arm.q.copy()
+    await _submit(runtime, CommandKind.DRINK)
+    await _until(runtime, Core.IDLE)
+    for _ in range(20):
+        await runtime.timers.next_tick()
+    assert _moved(arm, before) < 1e-6
+    refusals = [e.data for e in events if e.kind is EventKind.COMMAND and not e.data["accepted"]]
+    assert refusals and refusals[-1]["code"] == "no_cup" and "no cup" in refusals[-1]["reason"]
+
+
+@pytest.mark.parametrize("drinking", [{"autonomy": "bite"}], indirect=True)
+async def test_bite_autonomy_runs_to_the_lips_on_one_command_and_the_tilt_waits(
+    drinking: tuple[Runtime, CupArm, FakeSensing, list[Any]],
+) -> None:
+    runtime, arm, _sensing, events = drinking
+    assert (await _submit(runtime, CommandKind.DRINK)).accepted
+    await _until(runtime, S.AT_LIPS)
+    seen = [e.data["state"] for e in events if e.kind is EventKind.STATE]
+    assert "awaiting_go" not in seen, seen
+    before = arm.q.copy()
+    for _ in range(120):
+        await runtime.timers.next_tick()
+    assert runtime.state is S.AT_LIPS and _moved(arm, before) < 1e-6, "the tilt waits for the person"
+    # cancel at the lips, tilted: upright, away, back on the stand, let go; cancel is refused meanwhile
+    assert (await _submit(runtime, CommandKind.GO)).accepted
+    await _until(runtime, S.AT_LIPS)
+    assert (await _submit(runtime, CommandKind.CANCEL)).state_after == S.RETURNING.value
+    again = await _submit(runtime, CommandKind.CANCEL)
+    assert not again.accepted and "always finishes" in again.reason
+    await _until(runtime, Core.IDLE)
+    assert not arm.cup_held and not arm.cup_dropped_in_air
+    sips = [e.data for e in events if e.kind is EventKind.SIP]
+    assert sips and sips[-1]["result"] == "cancelled"
+
+
+@pytest.mark.parametrize("drinking", [{"autonomy": "bite"}], indirect=True)
+async def test_without_a_fresh_mouth_nothing_moves_toward_the_face(
+    drinking: tuple[Runtime, CupArm, FakeSensing, list[Any]],
+) -> None:
+    runtime, arm, sensing, events = drinking
+    assert (await _submit(runtime, CommandKind.DRINK)).accepted
+    await _until(runtime, S.CARRYING)
+    sensing.mouth_fresh = False
+    closest = math.inf
+    while runtime.state is not Core.IDLE:
+        assert runtime.state is not Core.FAULT, runtime.fault_message
+        closest = min(closest, float(np.linalg.norm(arm.rim() - MOUTH)))
+        await runtime.timers.next_tick()
+    assert closest > 0.25, f"the cup came {closest:.2f} m from the mouth without a fresh estimate"
+    faults = [e.data["code"] for e in events if e.kind is EventKind.FAULT]
+    assert "face_lost" in faults and not arm.cup_held and not arm.cup_dropped_in_air
+
+
+SUB_TASKS = [
+    S.GRASPING,
+    S.CARRYING,
+    S.TO_LIPS,
+    S.TILTING,
+    S.AT_LIPS,
+    S.TILTING_BACK,
+    S.MOVING_AWAY,
+    S.RETURNING,
+]
+
+
+async def _drive_to(runtime: Runtime, target: StrEnum) -> None:
+    """Bite autonomy: one drink runs to the lips; the tilt states need the person's go and less."""
+    assert (await _submit(runtime, CommandKind.DRINK)).accepted
+    if target in (S.TILTING, S.AT_LIPS, S.TILTING_BACK, S.MOVING_AWAY, S.RETURNING):
+        await _until(runtime, S.AT_LIPS)
+        assert (await _submit(runtime, CommandKind.GO)).accepted
+        if target is S.TILTING:
+            return
+        await _until(runtime, S.AT_LIPS)
+        if target is S.AT_LIPS:
+            return
+        assert (await _submit(runtime, CommandKind.LESS)).accepted
+    await _until(runtime, target)
+    for _ in range(20):  # well into the sub-task's motion
+        await runtime.timers.next_tick()
+
+
+@pytest.mark.parametrize("drinking", [{"autonomy": "bite"}], indirect=True)
+async def test_an_estop_in_every_sub_task_holds_the_cup_still_and_a_cancel_then_puts_it_back(
+    drinking: tuple[Runtime, CupArm, FakeSensing, list[Any]],
+) -> None:
+    runtime, arm, _sensing, _events = drinking
+    for target in SUB_TASKS:
+        await _drive_to(runtime, target)
+        held = arm.cup_held
+        assert (await _submit(runtime, CommandKind.ESTOP)).accepted
+        still = arm.q.copy()
+        for _ in range(30):
+            await runtime.timers.next_tick()
+        assert runtime.state is Core.ESTOPPED and arm.halted and _moved(arm, still) < 1e-9, target
+        assert arm.cup_held == held and not arm.cup_dropped_in_air, f"{target}: the cup stays as it was"
+        assert (await _submit(runtime, CommandKind.RESET)).accepted
+        # After the reset the cup (if held) goes back on cancel; cancel from a drink state does the same.
+        if arm.cup_held:
+            assert (await _submit(runtime, CommandKind.CANCEL)).state_after == S.RETURNING.value
+        await _until(runtime, Core.IDLE)
+        assert not arm.cup_held and not arm.cup_dropped_in_air, f"{target}: back on its stand"
+        if target is S.GRASPING:
+            # and a plain cancel in the middle of a sub-task, without an e-stop
+            await _drive_to(runtime, S.CARRYING)
+            assert (await _submit(runtime, CommandKind.CANCEL)).state_after == S.RETURNING.value
+            await _until(runtime, Core.IDLE)
+            assert not arm.cup_held and not arm.cup_dropped_in_air

@@ -1,0 +1,90 @@
+"""The drink's perception: the mouth under the cup from the forehead/cheek plane with the offset u of
+one unoccluded frame (feedd/vision/occluded_mouth.py), and the cup by colour and depth
+(feedd/vision/cup.py), on synthetic frames."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from feedd.drivers.protocol import Frame
+from feedd.errors import BadInput
+from feedd.vision.cup import cup_mask, find_cup
+from feedd.vision.occluded_mouth import OccludedMouth
+from feedd.vision.synthetic import Head, Occluder, face_scene, scene_intrinsics
+from sim import world
+
+
+def test_mouth_under_the_cup_comes_from_the_shifted_plane_within_2_cm() -> None:
+    mouth = OccludedMouth()
+    with pytest.raises(BadInput):
+        mouth.estimate(face_scene([Head((0.0, 0.0, 0.6))]).frame)  # u first
+    u = mouth.calibrate(face_scene([Head((0.0, 0.0, 0.6))], depth_noise_std=0.001).frame)
+    assert 0.0 < u < 0.05, "the mouth stands a little out of the forehead-cheek plane"
+    # The cup at the lips (4 cm in front of the mouth, 3.5 cm across) hides it in colour and depth.
+    cup = Occluder(radius=0.035, in_front=0.04, colour=(200, 40, 160))
+    for moved_to in ((0.0, 0.0, 0.6), (0.03, -0.02, 0.55)):
+        scene = face_scene([Head(moved_to, occluder=cup)], depth_noise_std=0.002, stamp=1.0)
+        truth = scene.heads[0]
+        estimate = mouth.estimate(scene.frame)
+        assert estimate is not None
+        error = float(np.linalg.norm(estimate.position - truth.mouth_in_base))
+        assert error < 0.02, f"mouth {100 * error:.1f} cm off under the cup"
+        # the depth at the mouth pixel saw the cup, 4 cm short: the plane, not the depth, gave it
+        assert abs(estimate.position[2] - truth.mouth_in_base[2]) < 0.01 or error < 0.02
+        assert float(np.dot(estimate.face_normal, [0.0, 0.0, -1.0])) > math.cos(math.radians(30)), (
+            "the face normal points back at the camera (the camera's -z here)"
+        )
+    assert mouth.latest(1.0, max_age=0.5) is not None and mouth.latest(2.0, max_age=0.5) is None
+
+
+def test_a_lost_face_box_stands_in_for_a_while_only() -> None:
+    mouth = OccludedMouth()
+    mouth.calibrate(face_scene([Head((0.0, 0.0, 0.6))]).frame)
+    scene = face_scene([Head((0.0, 0.0, 0.6))], stamp=1.0)
+    # The same depth, but a colour image in which no face can be found (the hand covers it).
+    blank = scene.frame.rgb.copy()
+    blank[:] = 128
+    hidden = Frame(blank, scene.frame.depth, 2.0, scene.frame.intrinsics, scene.frame.camera_pose, 2)
+    found = mouth.estimate(hidden)
+    assert found is not None and not found.detected
+    late = Frame(blank, scene.frame.depth, 90.0, scene.frame.intrinsics, scene.frame.camera_pose, 3)
+    assert mouth.estimate(late) is None, "an old box does not stand in for ever"
+
+
+def _table_frame(cup_xy: tuple[float, float] | None) -> Frame:
+    """A synthetic top view: a grey table 0.7 m below the camera and, maybe, a magenta cup 10 cm tall
+    (its top a 7.6 cm disc 0.6 m away) with pale-blue water in it."""
+    intr = scene_intrinsics(320, 240)
+    depth = np.full((240, 320), 0.7, np.float32)
+    rgb = np.full((240, 320, 3), 235, np.uint8)
+    pose = world.look_at_pose(np.array([0.0, 0.0, 0.7]), np.array([0.0, 0.001, 0.0]))
+    if cup_xy is not None:
+        u = np.arange(320)[None, :]
+        v = np.arange(240)[:, None]
+        # points of the cup's rim plane (0.6 m from the camera) inside radius 3.8 cm of the axis
+        x = (u - intr.cx) * 0.6 / intr.fx
+        y = (v - intr.cy) * 0.6 / intr.fy
+        ax, ay = cup_xy[0], -cup_xy[1]  # optical x right = base x; optical y down = base -y here
+        r = np.hypot(x - ax, y - ay)
+        rim = r < 0.038
+        rgb[rim] = (215, 40, 165)
+        rgb[r < 0.02] = (140, 205, 240)  # the water
+        depth[rim] = 0.6
+    return Frame(rgb, depth, 1.0, intr, pose, 1)
+
+
+def test_the_cup_is_found_by_colour_and_its_rim_centre_from_depth() -> None:
+    frame = _table_frame((0.05, 0.02))
+    mask = cup_mask(frame.rgb)
+    assert mask.dtype == np.uint8 and int(np.count_nonzero(mask)) > 500, "closed over the water"
+    sighting = find_cup(frame)
+    assert sighting is not None
+    expected = frame.camera_pose[:3, :3] @ np.array([0.05, -0.02, 0.6]) + frame.camera_pose[:3, 3]
+    assert np.linalg.norm(sighting.axis_top[:2] - expected[:2]) < 0.005
+    assert sighting.axis_top[2] == pytest.approx(0.1, abs=0.005)
+    assert find_cup(_table_frame(None)) is None, "no cup in view: nothing found"
+    with pytest.raises(BadInput):
+        find_cup(Frame(frame.rgb, None, 1.0, frame.intrinsics, frame.camera_pose, 2))
