@@ -102,13 +102,14 @@ async def reach_phase(d: Daemon, phase: State) -> None:
             await wait_for(c, phase)
             return
         await wait_for(c, State.IDLE)
-    for _attempt in range(3):
+    # A bite whose scoops find no food comes back to rest without serving (the flow's own rule);
+    # five tries, as a scoop point that comes out empty three times in a row happens on some seeds.
+    for _attempt in range(5):
         assert (await submit(d, CommandKind.GO)).accepted
         if await wait_for_either(c, phase, State.IDLE) is phase:
             break
-        # back to rest without serving: the scoops found no food there; the next bite scoops elsewhere
     else:
-        raise AssertionError(f"three bites in a row found no food on the way to {phase}")
+        raise AssertionError(f"five bites in a row found no food on the way to {phase}")
     if phase in (State.ACQUIRING, State.TO_STANDOFF, State.APPROACHING, State.CALIBRATING):
         await c.timers.sleep(0.4)  # mid-motion, not at its first tick
         assert c.state is phase

@@ -63,11 +63,11 @@ async def _one_drink(daemon: Any, sub: Any, run_index: int) -> dict[str, Any]:
             "refused": result.reason,
         }
     started_drink = False
+    stopped: str | None = None  # why the run ended without coming back to rest
     while True:
         if clock.now() > deadline:
-            raise RuntimeError(
-                f"run {run_index}: the drink did not finish in {SIM_TIMEOUT_PER_RUN_S:.0f} s of sim time"
-            )
+            stopped = f"the drink did not finish in {SIM_TIMEOUT_PER_RUN_S:.0f} s of sim time"
+            break
         try:
             event = await asyncio.wait_for(sub.get(), timeout=0.05)
         except TimeoutError:
@@ -80,8 +80,9 @@ async def _one_drink(daemon: Any, sub: Any, run_index: int) -> dict[str, Any]:
             elif event.kind is EventKind.COMMAND and not event.data.get("accepted"):
                 refusals.append(event.data)
         state = controller.state
-        if state is State.FAULT:
-            raise RuntimeError(f"run {run_index}: fault: {controller.fault_message}")
+        if state is State.FAULT:  # the robot holds; a person would look, then reset
+            stopped = f"fault: {controller.fault_message}"
+            break
         if state is not State.IDLE:
             started_drink = True
         if state is State.IDLE and started_drink:
@@ -117,11 +118,12 @@ async def _one_drink(daemon: Any, sub: Any, run_index: int) -> dict[str, Any]:
         "ml": round(sum(float(s.get("ml", 0.0)) for s in sips), 1),
         "spilled_ml": round(sum(float(s.get("spilled_ml", 0.0)) for s in sips), 1),
         "duration_s": round(clock.now() - start, 1),
-        "ok": bool(sips) and truth is not None and truth.on_table,
+        "ok": stopped is None and bool(sips) and truth is not None and truth.on_table,
         "cup_on_table": None if truth is None else bool(truth.on_table),
         "tilt_deg": [s.get("tilt_deg") for s in sips],
         "faults": [f.get("code") for f in faults],
         "refused": refusals[0].get("reason") if refusals else None,
+        "stopped": stopped,
     }
 
 
@@ -137,6 +139,8 @@ async def run(config: Config, args: argparse.Namespace) -> dict[str, Any]:
     try:
         for index in range(runs):
             per_run.append(await asyncio.wait_for(_one_drink(daemon, sub, index + 1), WALL_TIMEOUT_S))
+            if per_run[-1]["stopped"]:
+                break  # faulted or stuck: the runs after it are not attempted (counted as failed)
     finally:
         sub.close()
         await daemon.stop()
@@ -162,6 +166,7 @@ def print_summary(summary: dict[str, Any]) -> None:
             f"  run {i}: {r['sips']} sip(s), {r['ml']} ml drunk, {r['spilled_ml']} ml spilled, "
             f"{r['duration_s']} s of sim time, tilts {r.get('tilt_deg')}"
             + (f", refused: {r['refused']}" if r.get("refused") else "")
+            + (f", stopped: {r['stopped']}" if r.get("stopped") else "")
         )
     print(f"median time per drink: {summary['median_duration_s']} s (wall {summary['wall_s']} s)")
 
