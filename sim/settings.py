@@ -6,14 +6,12 @@ An unknown or invalid key is a ConfigError naming the key's path, e.g.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
-from feedd.drivers.registry import DriverDeclaration
-from feedd.errors import ConfigError
+from feedd.drivers.registry import DriverDeclaration, parse_driver_settings
 
 SETTINGS_PATH = "driver.settings"
 ARM_DOF = 7  # the Panda's arm joints (sim/kinematics.py ARM_JOINT_NAMES); the fingers are the gripper
@@ -102,20 +100,7 @@ class SimSettings(BaseModel):
 
 def parse_settings(raw: Mapping[str, object]) -> SimSettings:
     """Validate ``raw``; a bad key raises ConfigError with the key's full path."""
-    try:
-        # JSON mode, as feedd.config validates the file: TOML lists fill tuples, nothing is coerced.
-        return SimSettings.model_validate_json(json.dumps(dict(raw)))
-    except (TypeError, ValueError) as error:
-        if not isinstance(error, ValidationError):
-            raise ConfigError(f"{SETTINGS_PATH}: {error}") from None
-        problems = []
-        for item in error.errors():
-            path = SETTINGS_PATH + "".join(
-                f"[{part}]" if isinstance(part, int) else f".{part}" for part in item["loc"]
-            )
-            reason = "unknown setting" if item["type"] == "extra_forbidden" else item["msg"]
-            problems.append(f"{path}: {reason}")
-        raise ConfigError("; ".join(problems)) from None
+    return parse_driver_settings(SimSettings, raw, SETTINGS_PATH)
 
 
 # Registered as ``feedd.driver_settings: pybullet = sim.settings:DECLARATION``: feedd's config check

@@ -12,14 +12,18 @@ SDK) or starting it, and feedd itself never imports sim.
 
 from __future__ import annotations
 
+import json
+from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib.metadata import EntryPoint, entry_points
-from typing import cast
+from typing import TypeVar, cast
 
-from pydantic import BaseModel
+from pydantic import BaseModel, ValidationError
 
 from feedd.drivers.protocol import DriverFactory
 from feedd.errors import ConfigError
+
+M = TypeVar("M", bound=BaseModel)
 
 GROUP = "feedd.drivers"
 SETTINGS_GROUP = "feedd.driver_settings"
@@ -84,3 +88,22 @@ def load_driver_declaration(name: str) -> DriverDeclaration:
             f"driver.name: {entry.value} is a {type(declaration).__name__}, not a DriverDeclaration"
         )
     return declaration
+
+
+def parse_driver_settings(model: type[M], raw: Mapping[str, object], path: str = "driver.settings") -> M:
+    """Validate a driver's own table strictly: a bad key raises ConfigError naming its full path
+    (``driver.settings.objects``). JSON mode, as feedd.config validates the file: TOML lists fill
+    tuples and nothing is coerced. Drivers and plugins share this one parser."""
+    try:
+        return model.model_validate_json(json.dumps(dict(raw)))
+    except (TypeError, ValueError) as error:
+        if not isinstance(error, ValidationError):
+            raise ConfigError(f"{path}: {error}") from None
+        problems = []
+        for item in error.errors():
+            where = path + "".join(
+                f"[{part}]" if isinstance(part, int) else f".{part}" for part in item["loc"]
+            )
+            reason = "unknown setting" if item["type"] == "extra_forbidden" else item["msg"]
+            problems.append(f"{where}: {reason}")
+        raise ConfigError("; ".join(problems)) from None

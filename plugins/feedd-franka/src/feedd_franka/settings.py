@@ -8,15 +8,13 @@ it is what ``feedd check-config`` loads (entry point ``feedd.driver_settings: fr
 from __future__ import annotations
 
 import ipaddress
-import json
 import re
 from collections.abc import Mapping
 
 import numpy as np
 from feedd.drivers.protocol import FloatArray
-from feedd.drivers.registry import DriverDeclaration
-from feedd.errors import ConfigError
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from feedd.drivers.registry import DriverDeclaration, parse_driver_settings
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from feedd_franka.kinematics import (
     DOF,
@@ -131,19 +129,7 @@ class FrankaSettings(BaseModel):
 
 def parse_settings(raw: Mapping[str, object]) -> FrankaSettings:
     """Validate ``raw``; a bad key raises ConfigError with the key's full path."""
-    try:
-        return FrankaSettings.model_validate_json(json.dumps(dict(raw)))
-    except (TypeError, ValueError) as error:
-        if not isinstance(error, ValidationError):
-            raise ConfigError(f"{SETTINGS_PATH}: {error}") from None
-        problems = []
-        for item in error.errors():
-            path = SETTINGS_PATH + "".join(
-                f"[{part}]" if isinstance(part, int) else f".{part}" for part in item["loc"]
-            )
-            reason = "unknown setting" if item["type"] == "extra_forbidden" else item["msg"]
-            problems.append(f"{path}: {reason}")
-        raise ConfigError("; ".join(problems)) from None
+    return parse_driver_settings(FrankaSettings, raw, SETTINGS_PATH)
 
 
 DECLARATION = DriverDeclaration(settings_model=FrankaSettings, arm_dof=DOF)

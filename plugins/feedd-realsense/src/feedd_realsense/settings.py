@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 
 import numpy as np
 from feedd.drivers.protocol import FloatArray
+from feedd.drivers.registry import parse_driver_settings
 from feedd.errors import ConfigError
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
-SETTINGS_PATH = "driver.settings.cameras"
 _STRICT = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
@@ -46,19 +45,7 @@ class RealSenseSettings(BaseModel):
 
 
 def parse_settings(raw: Mapping[str, object]) -> RealSenseSettings:
-    try:
-        settings = RealSenseSettings.model_validate_json(json.dumps(dict(raw)))
-    except (TypeError, ValueError) as error:
-        if not isinstance(error, ValidationError):
-            raise ConfigError(f"{SETTINGS_PATH}: {error}") from None
-        problems = []
-        for item in error.errors():
-            path = "driver.settings" + "".join(
-                f"[{part}]" if isinstance(part, int) else f".{part}" for part in item["loc"]
-            )
-            reason = "unknown setting" if item["type"] == "extra_forbidden" else item["msg"]
-            problems.append(f"{path}: {reason}")
-        raise ConfigError("; ".join(problems)) from None
+    settings = parse_driver_settings(RealSenseSettings, raw)
     for name, camera in settings.cameras.items():
         pose = camera.pose_matrix()
         rotation = pose[:3, :3]
