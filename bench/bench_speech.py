@@ -10,6 +10,7 @@ SpeechConfig / config/default.toml.
     .venv/bin/python bench/bench_speech.py [--quick] [--verbose]
     .venv/bin/python bench/bench_speech.py --fit [--redecode]
     .venv/bin/python bench/bench_speech.py --fit-set     # the same report on the fit set
+    .venv/bin/python bench/bench_speech.py --fit-set --conditions clean,phone   # while iterating
 """
 
 from __future__ import annotations
@@ -159,6 +160,7 @@ class Heard:
     recognition: Recognition | None
     command: Command | None  # taken or waiting for its yes
     reason: str
+    code: str = ""  # the refusal code, when refused
 
 
 async def hear_all(
@@ -172,7 +174,15 @@ async def hear_all(
         outcome = await speech.hear(degrade(spoken(item.text, voice)), origin="bench")
         speech._clear_pending()  # each utterance on its own: a left-over read-back would change the next
         heard.append(
-            Heard(item, voice, name, outcome.recognition, outcome.command or outcome.pending, outcome.reason)
+            Heard(
+                item,
+                voice,
+                name,
+                outcome.recognition,
+                outcome.command or outcome.pending,
+                outcome.reason,
+                outcome.refusal,
+            )
         )
     return heard
 
@@ -235,6 +245,11 @@ def report(heard: list[Heard], verbose: bool) -> None:
             f"refused {v.count('refused') / len(v):.1%}, wrong {v.count('wrong') / len(v):.1%}"
         )
     if verbose:
+        refused: dict[str, int] = {}
+        for h in heard:
+            if h.utterance.role in ("command", "stop") and h.command is None:
+                refused[h.code or "?"] = refused.get(h.code or "?", 0) + 1
+        print("commands refused, by code:", ", ".join(f"{k} {v}" for k, v in sorted(refused.items())))
         for h in heard:
             expected = h.utterance.sample
             bad = (
@@ -250,7 +265,19 @@ def report(heard: list[Heard], verbose: bool) -> None:
 # -- fit ------------------------------------------------------------------------------------------
 
 
-async def fit(quick: bool, redecode: bool) -> int:
+def chosen_conditions(quick: bool, only: str) -> dict[str, Callable[[Pcm16], Pcm16]]:
+    """The conditions, or only those named in ``only`` (comma-separated), to iterate faster."""
+    conds = conditions(quick)
+    if not only:
+        return conds
+    names = [n.strip() for n in only.split(",") if n.strip()]
+    unknown = [n for n in names if n not in conds]
+    if unknown:
+        raise SystemExit(f"unknown condition(s) {unknown}; known: {', '.join(conds)}")
+    return {n: conds[n] for n in names}
+
+
+async def fit(quick: bool, redecode: bool, only: str = "") -> int:
     """Fit the gates on the fit voices and phrasings: the fewest unsafe results first, then the most
     right. Decodes once with open gates (cached on disk; --redecode after changing the recogniser),
     then replays the gates on the recognitions, one gate (or the noisy block) at a time over FIT_GRID
@@ -268,12 +295,14 @@ async def fit(quick: bool, redecode: bool) -> int:
         # decoded too, so that replaying any motion_margin decides as the real run would
         noisy_below_db=0.0,
         noisy_motion_margin=1e9,
+        bare_stop_max_mean_cost=1e9,
         confirm_motion=False,
     )
-    conds = conditions(quick=False)
+    conds = chosen_conditions(False, only)
     items = utterances(COMMAND_SAMPLES, FIT_TALK, everyday=False)
     voices = FIT_VOICES[:2] if quick else FIT_VOICES
-    cache = CACHE / f"fit-{'quick' if quick else 'all'}.pickle"
+    tag = hashlib.sha1(",".join(conds).encode()).hexdigest()[:8]
+    cache = CACHE / f"fit-{'quick' if quick else 'all'}-{tag}.pickle"
     if cache.exists() and not redecode:
         heard: list[Heard] = pickle.loads(cache.read_bytes())
     else:
@@ -345,6 +374,7 @@ FIT_GRID: dict[str, tuple[float, ...]] = {
     "noisy_max_mean_cost": (1.0, 1.5, 2.0, 2.5),
     "noisy_max_word_cost": (2.5, 3.0, 3.5, 4.0),
     "noisy_motion_margin": (0.6, 1.0, 1.5, 2.0),
+    "bare_stop_max_mean_cost": (0.0, 1.0, 1.5, 2.0, 2.5),
 }
 # Searched together: the noisy gates do nothing one at a time (each needs noisy_below_db and a stricter
 # value at once).
@@ -366,17 +396,17 @@ async def replay(speech: SpeechInput, recognition: Recognition) -> Command | Non
     return _parsed[gate]
 
 
-async def run(quick: bool, verbose: bool, fit_set: bool = False) -> int:
+async def run(quick: bool, verbose: bool, fit_set: bool = False, only: str = "") -> int:
     speech = new_speech(SpeechConfig(confirm_motion=False))
     speech.grammar()  # load the decoder before timing
     if fit_set:  # the set the thresholds were fitted on, through the real gates (and their latency)
-        voices, conds = FIT_VOICES, conditions(False)
+        voices, conds = FIT_VOICES, chosen_conditions(False, only)
         items = utterances(COMMAND_SAMPLES, FIT_TALK, everyday=False)
     else:
         voices = HELD_OUT_VOICES[::2] if quick else HELD_OUT_VOICES
-        conds = conditions(quick)
+        conds = chosen_conditions(quick, only)
         items = utterances(HELD_OUT_COMMANDS, HELD_OUT_TALK, everyday=True)
-    if quick:
+    if quick and not only:
         conds = {k: conds[k] for k in ("clean", "babble 10 dB", "phone")}
     started = time.perf_counter()
     heard = await hear_all(speech, voices, items, conds)
@@ -399,6 +429,9 @@ def main() -> int:
     parser.add_argument("--fit", action="store_true", help="fit the thresholds on the fit set")
     parser.add_argument("--fit-set", action="store_true", help="report on the fit set, not the held-out")
     parser.add_argument("--redecode", action="store_true", help="with --fit: decode again, not the cache")
+    parser.add_argument(
+        "--conditions", default="", help="comma-separated conditions only (e.g. 'clean,phone'), to iterate"
+    )
     parser.add_argument("--verbose", action="store_true")
     options = parser.parse_args()
     for missing in (espeak_missing(), pocketsphinx_missing()):
@@ -406,8 +439,8 @@ def main() -> int:
             print(f"cannot run: {missing}", file=sys.stderr)
             return 2
     if options.fit:
-        return asyncio.run(fit(options.quick, options.redecode))
-    return asyncio.run(run(options.quick, options.verbose, options.fit_set))
+        return asyncio.run(fit(options.quick, options.redecode, options.conditions))
+    return asyncio.run(run(options.quick, options.verbose, options.fit_set, options.conditions))
 
 
 if __name__ == "__main__":

@@ -102,7 +102,11 @@ def test_the_grammar_follows_the_scene_and_leaves_out_words_the_dictionary_lacks
     grammar = build_grammar(scene, known, wake_word="robot")
     assert "zorbleflax" in grammar.left_out
     assert "zorbleflax" not in grammar.jsgf and "medicine jar" in grammar.jsgf and "bread" in grammar.jsgf
-    assert "public <command> = robot " in grammar.jsgf
+    # every command starts with the wake word, but a stop is heard without it too
+    assert "public <command> = (robot " in grammar.jsgf and "| [please] <bare_stop>" in grammar.jsgf
+    bare_stops = next(line for line in grammar.jsgf.splitlines() if line.startswith("<bare_stop> ="))
+    assert "stop" in bare_stops and "hold on" in bare_stops and "next" not in bare_stops
+    assert " no " not in f" {bare_stops.replace(';', ' ').replace('|', ' ')} "
     decoder.add_jsgf_string("feedd", grammar.jsgf)  # raises if pocketsphinx cannot parse it
     without_objects = build_grammar([], known)
     assert "<give>" not in without_objects.jsgf and "medicine" not in without_objects.jsgf

@@ -19,7 +19,7 @@ from feedd.inputs.audio import RATE_HZ
 from feedd.inputs.intents import MOTION_KINDS
 from feedd.inputs.recognizer import Recognition, pocketsphinx_missing
 from feedd.inputs.settings import SpeechConfig
-from feedd.inputs.speech import SpeechInput
+from feedd.inputs.speech import SpeechInput, competes_with_stops
 from feedd.inputs.speech_samples import FIT_VOICES, espeak_missing, synthesize, with_noise
 from tests.test_inputs_speech import Clock, RecordingRouter
 
@@ -127,6 +127,16 @@ def heard(text: str, costs: tuple[float, ...], **fields: Any) -> Recognition:
         (heard("robot feed me the bread", (0.5, 3.0, 3.0, 1.0, 3.5)), "unsure"),
         (heard("robot more", (0.5, 1.0), unexplained_phones=0.5), "unexplained_speech"),
         (heard("robot more", (4.0, 1.0)), "no_wake_word"),
+        # a stop needs no wake word when its words fit (someone alarmed says "stop"); a motion does
+        (heard("stop please", (0.5, 1.0)), "stop please"),
+        (heard("hold on", (2.4, 2.2)), "no_wake_word"),
+        (heard("next", (0.5,)), "no_wake_word"),
+        # a poor "the" or "me" changes no command: the worst-word gate looks at the others
+        (
+            heard("robot get me the cup", (0.5, 0.5, 0.5, 5.5, 0.5), stop_margin=3.0, no_margin=3.0),
+            "get me the cup",
+        ),
+        (heard("robot get me the cup", (0.5, 5.5, 0.5, 0.5, 0.5), stop_margin=3.0, no_margin=3.0), "unsure"),
     ],
 )
 def test_the_gates_refuse_what_the_recogniser_forced_and_let_stops_win(
@@ -139,13 +149,20 @@ def test_the_gates_refuse_what_the_recogniser_forced_and_let_stops_win(
     assert (gate[0] if isinstance(gate, tuple) else gate) == expected
 
 
+def test_a_stop_without_the_wake_word_can_be_turned_off() -> None:
+    speech, _router, _clock, _events = make(bare_stop_max_mean_cost=0.0)
+    refused = speech.gate(heard("stop", (0.2,)))
+    assert isinstance(refused, tuple) and refused[0] == "no_wake_word"
+    assert speech.gate(heard("robot stop", (0.5, 0.2))) == "stop"
+
+
 def test_noisy_audio_gets_the_stricter_gates() -> None:
     speech, _router, _clock, _events = make()
     config = SpeechConfig()
     assert config.noisy_below_db > 0 and config.noisy_max_word_cost < config.max_word_cost
     # a command with one word that fits a little worse than noisy audio allows
     cost = (config.noisy_max_word_cost + config.max_word_cost) / 2
-    clean = heard("robot next please", (0.5, 0.5, cost), stop_margin=3.0, no_margin=3.0, snr_db=60.0)
+    clean = heard("robot next please", (0.5, cost, 0.5), stop_margin=3.0, no_margin=3.0, snr_db=60.0)
     noisy = replace(clean, snr_db=config.noisy_below_db - 1)
     assert speech.gate(clean) == "next please"
     refused = speech.gate(noisy)
@@ -177,6 +194,19 @@ async def test_spoken_stop_words_never_become_a_motion(text: str) -> None:
             outcome = await speech.hear(synthesize(said, voice.name, words_per_minute=voice.speed))
             moved = [c.kind for c in router.commands if c.kind in MOTION_KINDS]
             assert not moved and outcome.pending is None, (voice.label, said, outcome.recognition)
+
+
+@needs_audio
+async def test_a_stop_said_without_the_wake_word_stops() -> None:
+    # Someone alarmed says "stop", not "robot stop".
+    speech, router, _clock, _events = make(confirm_motion=False)
+    for voice in VOICES:
+        for said in ("stop", "stop please"):
+            pcm = synthesize(said, voice.name, words_per_minute=voice.speed, pitch=voice.pitch)
+            outcome = await speech.hear(pcm)
+            assert outcome.command is not None, (voice.label, said, outcome.reason, outcome.recognition)
+            assert outcome.command.kind is CommandKind.CANCEL
+    assert len(router.commands) == 2 * len(VOICES)
 
 
 @needs_audio
@@ -257,3 +287,13 @@ async def test_the_daemon_gets_a_spoken_go_only_after_the_spoken_yes(tmp_path: P
         assert speech.health()["recent"][-1]["decision"] == "confirmed"
     finally:
         await daemon.stop()
+
+
+def test_every_command_that_is_not_a_stop_must_beat_the_stop_words() -> None:
+    # Held-out bench, 20 dB babble: "robot stop" and "robot no" came out as "smaller", "robot wait a
+    # second" as skip; those never met the stop decode because only motions competed with it.
+    for text in ("robot smaller", "robot skip", "robot more", "robot less", "robot go ahead", "yes"):
+        assert competes_with_stops(text), text
+    for text in ("robot stop", "robot wait", "robot emergency stop", "robot hold on"):
+        assert not competes_with_stops(text), text
+    assert not competes_with_stops("robot could you pass the salt"), "talk is refused without a veto"

@@ -127,7 +127,7 @@ def build_grammar(
     wake_word: str = "",
     confirmations: bool = False,
 ) -> Grammar:
-    """The grammar of every command; with a wake word, every command must start with it. Feed names
+    """The grammar of every command; with a wake word, every command but a stop must start with it. Feed names
     only food, give only what is not food, drink from only cups, so "give me the cup" cannot come out
     as "feed me the cup". With ``confirmations`` a yes or no (wake word optional) is in it too."""
     left_out: list[str] = []
@@ -206,6 +206,12 @@ def build_grammar(
         top = f"[<polite>] {top} [<polite>]"
     if wake:
         top = f"{wake[0]} {top}"
+        # A stop is heard without the wake word too: someone alarmed says "stop", not "robot stop", and
+        # a stop heard from talk only stops the arm (the safe direction). Not "no": it is too common.
+        bare = usable(stop_phrases())
+        if bare:
+            rules["bare_stop"] = bare
+            top = f"({top}) | [please] <bare_stop> [please | now]"
     if confirmations:
         answers = usable(CONFIRMATIONS)
         if answers:

@@ -43,6 +43,8 @@ STOP_SEARCH = "feedd_stops"
 RIVALS_SEARCH = "feedd_rivals"  # the stop words and "no"
 PHONE_SEARCH = "feedd_phones"
 _NO_COST = 0.0
+# Words of the grammar that do not change which command or object is meant (Recognition.worst_cost).
+FUNCTION_WORDS = frozenset({"the", "a", "me", "my", "i", "to", "with", "some", "please"})
 # Extra pocketsphinx options (beams, topn), for the benchmark's latency experiments.
 DECODER_OPTIONS: dict[str, Any] = {}
 
@@ -70,7 +72,13 @@ class Recognition:
 
     @property
     def worst_cost(self) -> float:
-        return max(self.word_costs, default=float("inf"))
+        """The worst cost of a word that carries the command. Short function words ("the", "a", "me",
+        "I") are coarticulated into their neighbours and often cost 3-4.5 in commands heard right, and
+        which of them was heard changes no command; the mean cost still counts them."""
+        content = [
+            c for c, (w, _, _) in zip(self.word_costs, self.words, strict=False) if w not in FUNCTION_WORDS
+        ]
+        return max(content or self.word_costs, default=float("inf"))
 
     def mean_cost(self, skip: int = 0) -> float:
         """Frame-weighted mean word cost, leaving out the first ``skip`` words (the wake word). Talk

@@ -230,14 +230,14 @@ class SpeechConfig(BaseModel):
         "bounds the time one utterance can hold the recogniser.",
     )
     max_wake_cost: float = Field(
-        default=3.5,
+        default=2.5,
         ge=0.0,
         description="per-frame acoustic cost of the wake word above a free phone loop on the same frames. "
         "Above it, the wake word was not said (talk forced into 'robot'). Fitted on the fit voices only by "
         "bench/bench_speech.py --fit; lower refuses more real commands, higher lets more talk through.",
     )
     max_word_cost: float = Field(
-        default=4.0,
+        default=5.0,
         ge=0.0,
         description="per-frame cost (as max_wake_cost) of the worst recognised word. Above it the "
         "recognition is refused as unsure. Fitted by bench/bench_speech.py --fit.",
@@ -256,7 +256,7 @@ class SpeechConfig(BaseModel):
         "if that reading costs less than this much more, the recogniser hesitated and the stop wins.",
     )
     motion_margin: float = Field(
-        default=1.2,
+        default=1.0,
         ge=0.0,
         description="per-frame cost. A motion command whose stop reading costs less than this much more "
         "(but not so little that the stop wins) is refused as unsure: it moves only when it clearly beats "
@@ -290,7 +290,15 @@ class SpeechConfig(BaseModel):
         default=3.0, ge=0.0, description="max_word_cost in noisy audio (noisy_below_db)."
     )
     noisy_motion_margin: float = Field(
-        default=0.6, ge=0.0, description="motion_margin in noisy audio (noisy_below_db)."
+        default=1.5, ge=0.0, description="motion_margin in noisy audio (noisy_below_db)."
+    )
+    bare_stop_max_mean_cost: float = Field(
+        default=2.0,
+        ge=0.0,
+        description="per-frame cost (as max_mean_cost). A stop said without the wake word ('stop', 'hold "
+        "on') is taken when its words cost at most this on average (and pass the other gates): someone "
+        "alarmed does not say 'robot' first. Talk forced into a stop costs more. 0: a stop needs the "
+        "wake word too. Fitted by bench/bench_speech.py --fit.",
     )
     confirm_motion: bool = Field(
         default=True,

@@ -6,7 +6,8 @@ A transcript that is unclear, names an object the scene does not have, or leaves
 is refused and counted with what was not understood.
 
 Recognised audio passes gates before the parser (docs/inputs.md): the wake word must fit the audio
-(its cost against a free phone loop, SpeechConfig.max_wake_cost), every word must (max_word_cost,
+(its cost against a free phone loop, SpeechConfig.max_wake_cost), or the words be a stop that fits
+well (bare_stop_max_mean_cost: a stop needs no wake word), every word must (max_word_cost,
 max_mean_cost), the words must explain the speech (max_unexplained_speech, max_unexplained_phones),
 and a motion command must beat a stop reading of the same audio (below stop_margin the stop wins,
 below motion_margin the motion is refused) and a "no" reading (no_margin). A command that starts a
@@ -39,6 +40,7 @@ from feedd.inputs.grammar import Grammar, build_grammar, build_stop_grammar
 from feedd.inputs.health import InputHealth
 from feedd.inputs.intents import (
     MOTION_KINDS,
+    STOP_KINDS,
     NotUnderstood,
     confirmation,
     interpret,
@@ -474,7 +476,14 @@ class SpeechInput:
         costs = recognition.word_costs
         has_wake = bool(wake) and (text == wake or text.startswith(wake + " "))
         is_answer = answering and confirmation(text[len(wake) :] if has_wake else text) is not None
-        if wake and not has_wake and not is_answer:
+        # The grammar offers the stop phrases without the wake word (grammar.build_grammar).
+        bare_stop = not has_wake and self._is_stop(text)
+        if (
+            wake
+            and not has_wake
+            and not is_answer
+            and not (bare_stop and self._config.bare_stop_max_mean_cost)
+        ):
             return ("no_wake_word", f"say '{wake}' first")
         limits = self._limits(recognition)
         if recognition.unexplained_speech > limits.max_unexplained_speech:
@@ -490,6 +499,8 @@ class SpeechInput:
             )
         if recognition.unexplained_phones > limits.max_unexplained_phones:
             return ("unexplained_speech", f"I am not sure I heard '{text}': please say it again")
+        if bare_stop and wake and recognition.mean_cost() > limits.bare_stop_max_mean_cost:
+            return ("no_wake_word", f"say '{wake}' first (or the stop more clearly)")
         if has_wake:
             text = text[len(wake) :].strip()
         if recognition.stop_text and recognition.stop_margin < limits.stop_margin:
@@ -545,9 +556,9 @@ class SpeechInput:
             return heard.unexplained_speech <= self._limits(heard).max_unexplained_speech
 
         def compete(heard: Recognition) -> bool:
-            # The stop and "no" decodes only where they can decide: a motion (or a yes) the other
+            # The stop and "no" decodes only where they can decide: a command (or a yes) the other
             # gates would take. A stop needs no veto; a refusal needs no second opinion.
-            return self._starts_motion(heard.text) and not isinstance(
+            return competes_with_stops(heard.text) and not isinstance(
                 self.gate(heard, answering=answering), tuple
             )
 
@@ -558,12 +569,10 @@ class SpeechInput:
             stop_reading_below=max(self._config.motion_margin, self._config.noisy_motion_margin),
         )
 
-    def _starts_motion(self, text: str) -> bool:
-        """Whether recognised words would move the arm (then they compete with the stop words)."""
-        if confirmation(text.split(" ", 1)[-1] if " " in text else text) is True:
-            return True
+    @staticmethod
+    def _is_stop(text: str) -> bool:
         intent = parse_transcript(text)
-        return not isinstance(intent, NotUnderstood) and intent.kind in MOTION_KINDS
+        return not isinstance(intent, NotUnderstood) and intent.kind in STOP_KINDS
 
     def _refused(
         self,
@@ -678,3 +687,13 @@ def segment_utterances(frames: Iterator[bytes]) -> Iterator[bytes]:
             current += tail
     if current:
         yield bytes(current)
+
+
+def competes_with_stops(text: str) -> bool:
+    """Whether recognised words must beat the stop words to be taken: every command that is not
+    itself a stop, and a yes. Not only the motions: a "robot stop" heard as "smaller" or "skip"
+    (20 dB babble, held-out bench) must not pass as that either."""
+    if confirmation(text.split(" ", 1)[-1] if " " in text else text) is True:
+        return True
+    intent = parse_transcript(text)
+    return not isinstance(intent, NotUnderstood) and intent.kind not in STOP_KINDS
