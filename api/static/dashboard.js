@@ -299,8 +299,9 @@
     sayJob("Calibrating the camera…", true);
     try {
       const answer = (await api("POST", "/calibration/camera")) || {};
+      if (answer.ok === false) { sayJob("Calibrate camera: " + (answer.reason || answer.code)); return; }
       const figures = Object.entries(answer).filter(([, v]) => typeof v === "number")
-        .slice(0, 4).map(([k, v]) => `${k.replace(/_/g, " ")} ${v.toFixed(4)}`);
+        .slice(0, 4).map(([k, v]) => `${k.replace(/_/g, " ")} ${v.toFixed(2)}`);
       sayJob("Camera calibrated" + (figures.length ? ": " + figures.join(", ") : ""), true);
     } catch (err) {
       sayJob("Calibrate camera: " + err.message);

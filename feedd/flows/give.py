@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 
 from feedd.commands import Command, CommandKind
-from feedd.drivers.protocol import FloatArray, Frame, GripResult, ToolName
+from feedd.drivers.protocol import FloatArray, GripResult, ToolName
 from feedd.errors import CommandRefused, FeeddError, SafetyFault
 from feedd.events import EventKind
 from feedd.flows import tools
@@ -47,12 +47,21 @@ from feedd.motion.handover import (
 )
 from feedd.motion.limits import SpeedProfile
 from feedd.motion.motion import MotionResult, MotionStep, fixed_goal
+from feedd.motion.planner import Tolerance
 from feedd.motion.rotations import matrix_to_quat
 from feedd.runtime.context import Flow, FlowContext, FlowResult, Outcome, Step
 from feedd.runtime.machine import Core, StateSpec, Transition, transition
 from feedd.scene.resolve import Refusal, resolve
 from feedd.scene.table import SceneObject
-from feedd.vision.calibration import CalibrationError, pose_error, three_point_calibration
+from feedd.vision.calibration import (
+    CalibrationError,
+    MarkerView,
+    fit_rigid_transform,
+    marker_centroid,
+    pose_error,
+    three_point_calibration,
+    turn_axis,
+)
 from feedd.vision.geometry import base_to_camera, camera_to_base
 from feedd.vision.objects import TablePlane, deproject_image, fit_table_plane
 
@@ -199,6 +208,7 @@ class GiveFlow(Flow):
         self.last: GiveRun | None = None
         self._runs = 0
         self._calibration: asyncio.Future[WorkspaceCalibration] | None = None
+        self._calibration_points = 3
         self.camera_calibration: WorkspaceCalibration | None = None
 
     # ------------------------------------------------------------------ declarations
@@ -611,15 +621,20 @@ class GiveFlow(Flow):
         await ctx.fire("put_back")
 
     async def _calibrate_camera(self) -> None:
-        """The paper's three-point calibration: the fingertips to three points over the table in the
-        workspace camera's view, found in its depth image, fitted (Kabsch), and home again."""
+        """The paper's three points (or more): the grasp point to each point over the table, the
+        hand turned through several headings there with the spoon in it, the spoon found in the
+        workspace camera's depth against the empty table, the turn's axis fitted (the camera's
+        point), Kabsch on the pairs, and home again."""
         ctx = self.ctx
         future = self._calibration
+        count = self._calibration_points
         try:
-            if tools.holding(ctx).holding is ToolName.SPOON:
-                await tools.put_spoon_away(ctx)  # the fingertips are the marker: the spoon would hide them
+            # The spoon is the marker: it sticks out beyond the wrist, where the camera sees it.
+            if tools.holding(ctx).holding is not ToolName.SPOON and ctx.driver_info.spoon_holder is None:
+                raise CalibrationError("the spoon is the marker: it is not in the hand, and no holder has it")
+            await tools.take_spoon(ctx)
             await ctx.go_checked("home", ctx.home_goal())
-            ctx.set_camera("workspace", WORKSPACE_RATE_HZ)
+            ctx.set_camera("workspace", CALIBRATION_RATE_HZ)
             reference = await ctx.fresh_frame("workspace", ctx.now())
             depth = reference.depth
             if depth is None:
@@ -628,27 +643,45 @@ class GiveFlow(Flow):
             table = await ctx.off_loop(lambda: fit_table_plane(*deproject_image(depth, reference.intrinsics)))
             home = self._home_grasp()
             yaw0 = yaw_of(home[:3, :3])
-            seen, known = [], []
-            for i, point in enumerate(calibration_points(reference.camera_pose)):
-                yaw = turned_yaw(yaw0, home[:3, 3], point)
+            looks: list[PointLooks] = []
+            for i, point in enumerate(calibration_points(reference.camera_pose, count)):
+                base_yaw = turned_yaw(yaw0, home[:3, 3], point)
                 await self._travel(
                     f"calibration_point_{i + 1}", point, lambda p: turned_yaw(yaw0, home[:3, 3], p)
                 )
-                await ctx.timers.sleep(CALIBRATION_SETTLE_S)
-                before = await ctx.fresh_frame("workspace", ctx.now())
-                at, _ = self._grasp_here()
-                # The arm held as it is (its posture the goal's): only the wrist turns.
-                await self._move(
-                    f"calibration_turn_{i + 1}", point, yaw + MARKER_TURN_RAD, posture=ctx.joint_positions()
-                )
-                await ctx.timers.sleep(CALIBRATION_SETTLE_S)
-                after = await ctx.fresh_frame("workspace", ctx.now())
-                at_too, _ = self._grasp_here()
-                hand = (at + at_too) / 2 + np.array([0.0, 0.0, MARKER_ABOVE_GRASP_M])
-                seen.append(await ctx.off_loop(find_marker, before, after, table, float(hand[2])))
-                known.append(hand)
+                views: list[MarkerView | None] = []
+                yaws: list[float] = []
+                at: list[FloatArray] = []
+                for k, (offset, look) in enumerate(CALIBRATION_SWEEP):
+                    name = f"calibration_turn_{i + 1}_{k + 1}"
+                    if not look:  # back to the heading it came with, the arm's posture home's again
+                        last = k == len(CALIBRATION_SWEEP) - 1
+                        posture = None if last else ctx.joint_positions()
+                        await self._move(name, point, base_yaw + offset, posture=posture)
+                        continue
+                    # The arm held as it is (its posture the goal's): only the wrist turns. A heading
+                    # the wrist cannot reach is left out.
+                    goal = fixed_goal(point, matrix_to_quat(upright(base_yaw + offset)))
+                    motion = ctx.motion(name, goal, tool=ToolName.GRASP, posture=ctx.joint_positions())
+                    motion.tolerance = TURN_TOLERANCE
+                    if (await ctx.move(motion)).result is not MotionResult.REACHED:
+                        continue
+                    await ctx.timers.sleep(CALIBRATION_SETTLE_S)
+                    frame = await ctx.fresh_frame("workspace", ctx.now())
+                    here, yaw = self._grasp_here()
+                    band_top = float(here[2]) - MARKER_BELOW_GRASP_M
+                    views.append(
+                        await ctx.off_loop(marker_centroid, frame, depth, table, MARKER_LOW_M, band_top)
+                    )
+                    yaws.append(yaw)
+                    at.append(here)
+                if len(at) < 2:
+                    raise CalibrationError(f"point {i + 1}: the wrist reached fewer than two headings")
+                looks.append(PointLooks(views, yaws, at))
             ctx.set_camera("workspace", 0.0)
-            result = await ctx.off_loop(evaluate_calibration, seen, known, reference.camera_pose)
+            truth = reference.camera_pose if ctx.driver_info.simulated else None
+            seen, known, headings = await ctx.off_loop(solve_points, looks, table)
+            result = await ctx.off_loop(evaluate_calibration, seen, known, truth, headings)
             self.camera_calibration = result
             ctx.publish(EventKind.PERCEPTION, sensor="workspace_calibration", **result.as_dict())
             await self._travel("home_above", home[:3, 3], lambda p: turned_yaw(yaw0, home[:3, 3], p))
@@ -698,15 +731,61 @@ def _food_word(run: GiveRun) -> str:
 
 # ---------------------------------------------------------------------- camera-to-robot calibration
 
-CALIBRATION_HEIGHT_M = 0.20  # the fingertips this high over the table: above every object on it
+# The grasp point this high over the table (z = 0 of the base frame): the spoon, 3 cm lower in the
+# fingers and 15 cm out, sweeps above everything on the table (the cup on its stand is 22 cm).
+CALIBRATION_HEIGHT_M = 0.26
 CALIBRATION_SPREAD_M = 0.10  # the triangle's half-size on the table
-CALIBRATION_SETTLE_S = 0.4
-MARKER_CHANGE_M = 0.01  # a pixel whose depth changed this much when the hand turned is the hand
-MARKER_TURN_RAD = math.pi / 2
-MARKER_HEIGHT_BAND_M = 0.03
-# The hand's top (what the camera sees from above) is on the grasp point's vertical axis this far above
-# it: the Panda hand's frame, 10.5 cm above the middle of the fingertip pads.
-MARKER_ABOVE_GRASP_M = 0.105
+CALIBRATION_SETTLE_S = 0.3
+# As when looking for an object: faster, and the segmentation each frame gets trips the watchdog.
+CALIBRATION_RATE_HZ = WORKSPACE_RATE_HZ
+# The headings the hand turns through at each point (from the one the arm arrives with; looked at or
+# only passed): the wrist and the arm above it hide the spoon in some, which ones depending on the
+# point; the last joint reaches about 100 degrees one way and 200 the other from there. No turn is
+# over 90 degrees (a half turn has no shortest way), and the wrist comes back before the transit.
+CALIBRATION_SWEEP: tuple[tuple[float, bool], ...] = tuple(
+    (math.radians(d), look)
+    for d, look in (
+        *((0, True), (30, True), (60, True), (90, True), (120, True), (150, True), (180, True)),
+        *((90, False), (0, False), (-30, True), (-60, True), (-90, True), (0, False)),
+    )
+)
+MARKER_LOW_M = 0.01  # above the table: the table's own depth noise is not the spoon
+# Below the grasp point by this much: the fingertips (1 cm below it) and the hand above are left out.
+MARKER_BELOW_GRASP_M = 0.015
+MAX_CALIBRATION_POINTS = 6
+# The turns end closer to their goal than a transit: what is left is taken off (solve_points).
+TURN_TOLERANCE = Tolerance(position=0.0015, rotation=math.radians(1.0))
+
+
+@dataclass(frozen=True)
+class PointLooks:
+    """What the camera saw at one calibration point, heading by heading, and where the arm was."""
+
+    views: list[MarkerView | None]
+    yaws: list[float]  # rad, the grasp frame's heading (the arm's)
+    at: list[FloatArray]  # the grasp point (the arm's, base frame)
+
+
+def solve_points(
+    looks: list[PointLooks], table: TablePlane
+) -> tuple[list[FloatArray], list[FloatArray], list[int]]:
+    """Each point's pair (camera, base), in two passes: the turn axes as seen, a first fit, then the
+    axes again with each view's few millimetres of arm offset (the arm's, taken into the camera by
+    that first fit's rotation) taken off. The base point is where the arm was on average."""
+    known = [np.mean(look.at, axis=0) for look in looks]
+    rotation: FloatArray | None = None
+    for _ in range(2):
+        seen, headings = [], []
+        for i, (look, centre) in enumerate(zip(looks, known, strict=True)):
+            shifts = None if rotation is None else [rotation.T @ (a - centre) for a in look.at]
+            try:
+                axis = turn_axis(look.views, look.yaws, table, float(centre[2]), shifts)
+            except CalibrationError as err:
+                raise CalibrationError(f"point {i + 1}: {err}") from None
+            seen.append(axis.point)
+            headings.append(len(axis.used))
+        rotation = fit_rigid_transform(np.array(seen), np.array(known)).base_from_camera[:3, :3]
+    return seen, known, headings
 
 
 @dataclass(frozen=True)
@@ -720,11 +799,13 @@ class WorkspaceCalibration:
     rotation_error_deg: float | None
     translation_error_m: float | None
     error_at_table_m: float | None  # the fit vs the true pose, at the table's centre under the camera
+    # Per point: how far the camera's point, taken through the true pose, is from the arm's (sim only).
+    point_errors_m: list[float] | None = None
+    headings_used: list[int] = field(default_factory=list)  # per point, of CALIBRATION_SWEEP
 
     def as_dict(self) -> dict[str, Any]:
+        # The figures first: the dashboard shows the first few numbers.
         return {
-            "points_in_base": self.points_in_base,
-            "points_in_camera": self.points_in_camera,
             "residual_rms_mm": round(1000 * self.residual_rms_m, 1),
             "rotation_error_deg": None
             if self.rotation_error_deg is None
@@ -735,6 +816,13 @@ class WorkspaceCalibration:
             "error_at_table_mm": None
             if self.error_at_table_m is None
             else round(1000 * self.error_at_table_m, 1),
+            "point_errors_mm": None
+            if self.point_errors_m is None
+            else [round(1000 * e, 1) for e in self.point_errors_m],
+            "points": len(self.points_in_base),
+            "headings_used": self.headings_used,
+            "points_in_base": self.points_in_base,
+            "points_in_camera": self.points_in_camera,
         }
 
 
@@ -747,51 +835,43 @@ def _table_under(camera_pose: FloatArray) -> FloatArray:
     return hit
 
 
-def calibration_points(camera_pose: FloatArray) -> list[FloatArray]:
-    """Three points over the table well inside the camera's view (placed from the pose the driver
-    reports, which the fit does not use): a triangle around the point under the optical axis."""
+def calibration_points(camera_pose: FloatArray, count: int = 3) -> list[FloatArray]:
+    """Points over the table well inside the camera's view (placed from the pose the driver
+    reports, which the fit does not use): the paper's three, a triangle around the point under the
+    optical axis, then up to three more for a least-squares fit. None is straight out from the base
+    under the camera: there the arm hides the spoon from it in every heading."""
+    if not 3 <= count <= MAX_CALIBRATION_POINTS:
+        raise CalibrationError(f"the calibration takes 3 to {MAX_CALIBRATION_POINTS} points, got {count}")
     centre = _table_under(np.asarray(camera_pose, dtype=float))
     d = CALIBRATION_SPREAD_M
-    return [
-        np.array([centre[0] + dx, centre[1] + dy, CALIBRATION_HEIGHT_M])
-        for dx, dy in ((d, 0.6 * d), (-d, 0.6 * d), (0.0, -0.8 * d))
-    ]
-
-
-def find_marker(before: Frame, after: Frame, table: TablePlane, height: float) -> FloatArray:
-    """The hand in the optical frame, from two frames with only the hand turned about its own vertical
-    axis between them: the pixels whose depth changed are the hand's bar in its two headings, a cross
-    centred on that axis; the median of their nearer points is on the axis, at the bar's top. Only
-    points near ``height`` above the table (fitted in the depth: the table is z = 0 of the base frame,
-    and the hand's height is known from the arm) count: a turn of the wrist moves the elbow a little."""
-    if before.depth is None or after.depth is None:
-        raise CalibrationError("the workspace camera gives no depth")
-    a, b = before.depth.astype(float), after.depth.astype(float)
-    valid = np.isfinite(a) & np.isfinite(b)
-    changed = valid & (np.abs(a - b) > MARKER_CHANGE_M)
-    if np.count_nonzero(changed) < 30:
-        raise CalibrationError("the hand is not in the workspace camera's view")
-    nearer = np.where(a < b, a, b).astype(np.float32)
-    points, _ = deproject_image(nearer, after.intrinsics)
-    hand = points[changed]
-    hand = hand[np.abs(table.height(hand) - height) < MARKER_HEIGHT_BAND_M]
-    if len(hand) < 30:
-        raise CalibrationError("the hand is not in the workspace camera's view")
-    marker: FloatArray = np.median(hand, axis=0)  # the median: a bit of elbow in the band does not pull it
-    return marker
+    corners = (
+        *((d, 0.6 * d), (-d, 0.6 * d), (-d, -0.4 * d)),  # the paper's three
+        *((1.3 * d, 0.0), (d, -0.4 * d), (-d, 0.1 * d)),
+    )
+    return [np.array([centre[0] + dx, centre[1] + dy, CALIBRATION_HEIGHT_M]) for dx, dy in corners[:count]]
 
 
 def evaluate_calibration(
-    seen: list[FloatArray], known: list[FloatArray], true_pose: FloatArray | None
+    seen: list[FloatArray],
+    known: list[FloatArray],
+    true_pose: FloatArray | None,
+    headings: list[int] | None = None,
 ) -> WorkspaceCalibration:
-    fit = three_point_calibration(np.array(seen), np.array(known))
+    """The fit (three points: the paper's; more: least squares) and, given the sim's true camera
+    pose, its errors (evaluation only: nothing in the daemon decides on them)."""
+    camera, base = np.array(seen), np.array(known)
+    fit = three_point_calibration(camera, base) if len(seen) == 3 else fit_rigid_transform(camera, base)
     rotation = translation = at_table = None
+    point_errors = None
     if true_pose is not None:
         error = pose_error(fit.base_from_camera, true_pose)
         rotation, translation = error.rotation_deg, error.translation_m
         centre = _table_under(np.asarray(true_pose, dtype=float))
         in_camera = base_to_camera(centre, true_pose)
         at_table = float(np.linalg.norm(camera_to_base(in_camera, fit.base_from_camera) - centre))
+        point_errors = [
+            float(np.linalg.norm(camera_to_base(c, true_pose) - b)) for c, b in zip(seen, known, strict=True)
+        ]
     return WorkspaceCalibration(
         base_from_camera=fit.base_from_camera,
         points_in_base=[_rounded(p) or [] for p in known],
@@ -800,16 +880,23 @@ def evaluate_calibration(
         rotation_error_deg=rotation,
         translation_error_m=translation,
         error_at_table_m=at_table,
+        point_errors_m=point_errors,
+        headings_used=list(headings or []),
     )
 
 
-async def calibrate_workspace_camera(runtime: Runtime, *, apply: bool = False) -> dict[str, Any]:
+async def calibrate_workspace_camera(
+    runtime: Runtime, *, apply: bool = False, points: int = 3
+) -> dict[str, Any]:
     """The dashboard's "calibrate the workspace camera": runs the give flow's three-point calibration
-    (the arm moves; only from idle with nothing in the hand) and returns the fit and its error against
-    the camera pose the sim reports (evaluation only). ``apply`` makes the object table use the fit
-    from then on instead of the driver's pose. CommandRefused when the robot is busy, FeeddError
-    ``not_available`` without a workspace camera; a measurement that failed answers ``ok: false``
-    with the reason (the arm is home again)."""
+    (``points`` up to 6 for a least-squares fit; the arm moves, only from idle with no object in the
+    hand, and takes the spoon) and returns the fit and, in the sim, its error against the camera pose
+    the sim renders from (evaluation only). ``apply`` makes the object table use the fit from then on
+    instead of the driver's pose. CommandRefused when the robot is busy, FeeddError ``not_available``
+    without a workspace camera, ``bad_input`` for a point count out of range; a measurement that
+    failed answers ``ok: false`` with the reason (the arm is home again)."""
+    if isinstance(points, bool) or not isinstance(points, int) or not 3 <= points <= MAX_CALIBRATION_POINTS:
+        raise FeeddError(f"points: 3 to {MAX_CALIBRATION_POINTS}, got {points!r}", code="bad_input")
     flow = next((f for f in runtime.flows if isinstance(f, GiveFlow)), None)
     if flow is None or "workspace" not in runtime.driver.cameras:
         raise FeeddError("this robot has no workspace camera to calibrate", code="not_available")
@@ -817,6 +904,7 @@ async def calibrate_workspace_camera(runtime: Runtime, *, apply: bool = False) -
         raise CommandRefused("the camera is calibrated from idle, with nothing in the hand")
     future: asyncio.Future[WorkspaceCalibration] = asyncio.get_running_loop().create_future()
     flow._calibration = future
+    flow._calibration_points = points
     if not await runtime.supervisor.fire("calibrate_camera"):
         flow._calibration = None
         raise CommandRefused("the robot could not start the calibration")
