@@ -47,8 +47,11 @@ def _config_from_args(args: argparse.Namespace, overrides: dict[str, Any] | None
 # ---------------------------------------------------------------------------- demo
 
 
-async def run_demo(config: Config, bites: int, *, sim_timeout_per_bite: float = 120.0) -> dict[str, Any]:
-    """Run one meal of ``bites`` bites, acting as a person who says go whenever the robot waits."""
+async def run_demo(
+    config: Config, bites: int, *, sim_timeout_per_bite: float = 120.0, food: str | None = None
+) -> dict[str, Any]:
+    """Run one meal of ``bites`` bites, acting as a person who says go whenever the robot waits.
+    ``food``: the meal's food when it is in another taught bowl (poses.bowls), e.g. "peas"."""
     from feedd.daemon import Daemon
 
     daemon = Daemon(config)
@@ -64,7 +67,8 @@ async def run_demo(config: Config, bites: int, *, sim_timeout_per_bite: float = 
     faults: list[dict[str, Any]] = []
     meal_id = ""
     try:
-        result = await daemon.submit(Command(CommandKind.START_MEAL, CommandSource.CLI))
+        start_args = {} if food is None else {"food": food}
+        result = await daemon.submit(Command(CommandKind.START_MEAL, CommandSource.CLI, start_args))
         if not result.accepted:
             raise RuntimeError(f"start_meal refused: {result.reason}")
         deadline = clock.now() + sim_timeout_per_bite * (bites + 1)
@@ -149,7 +153,7 @@ def _summary(
     est_g = [b["estimated_grams"] for b in taken if b.get("estimated_grams") is not None]
     path = sum(b.get("path_length_m", 0.0) for b in bites)
     return {
-        "food": config.driver.settings.get("food", "rice"),
+        "food": meal.summary.food if meal is not None else config.driver.settings.get("food", "rice"),
         "seed": config.driver.seed,
         "autonomy": config.meal.autonomy.value,
         "bites": len(bites),
@@ -179,6 +183,7 @@ def _summary(
                 "true_grams": b.get("true_grams"),
                 "estimated_grams": b.get("estimated_grams"),
                 "rescoops": b["rescoops"],
+                "bowl": b.get("bowl"),
                 "mouth_error_m": b.get("mouth_error_m"),
                 "estimate_error_m": b.get("estimate_error_m"),
             }
@@ -223,7 +228,9 @@ def _print_summary(summary: dict[str, Any]) -> None:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    settings: dict[str, Any] = {"food": args.food}
+    # Peas are in the sim's second bowl: the feeding bowl keeps rice and the meal scoops from the peas.
+    other_bowl = args.food not in ("rice", "peanuts")
+    settings: dict[str, Any] = {"food": "rice" if other_bowl else args.food}
     if args.head_motion:
         settings["head_motion"] = args.head_motion
     overrides: dict[str, Any] = {
@@ -236,7 +243,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if args.flow != "feed":
         return _flow_demo(args, overrides)
     config = _config_from_args(args, overrides)
-    summary = asyncio.run(run_demo(config, args.bites))
+    summary = asyncio.run(run_demo(config, args.bites, food=args.food if other_bowl else None))
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
@@ -366,7 +373,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--runs", type=int, default=1, help="drink: how many drinks, one after the other")
     demo.add_argument("--say", default=None, help='give: the words, e.g. "give me the red jar on the left"')
     demo.add_argument("--bites", type=int, default=3)
-    demo.add_argument("--food", choices=["rice", "peanuts"], default="rice")
+    demo.add_argument(
+        "--food", choices=["rice", "peanuts", "peas"], default="rice", help="peas: from the second bowl"
+    )
     demo.add_argument("--seed", type=int, default=1)
     demo.add_argument("--realtime", action="store_true", help="pace the sim to wall-clock time")
     demo.add_argument("--json", action="store_true", help="print the summary as JSON")

@@ -250,6 +250,75 @@ class SafetyConfig(Strict):
         return None
 
 
+class BowlPoses(Strict):
+    """Another bowl on the table that the spoon scoops from ("feed me the peas"), taught as the feeding
+    bowl is. Its place is the taught pose, not the workspace camera's estimate: a scoop needs the food's
+    surface to a few millimetres, which a bowl's segmentation centroid does not give."""
+
+    name: str = Field(
+        min_length=1, max_length=40, description='What the object table calls it: "bowl of peas".'
+    )
+    food: str = Field(
+        min_length=1, max_length=40, pattern=r"^[a-z][a-z ]*$", description='The food in it, as said: "peas".'
+    )
+    scoop_center: Vec3 = Field(description="Centre of the scoop area, m (for peas: 4 mm under the top peas).")
+    scoop_rectangle_m: tuple[float, float] = Field(
+        (0.016, 0.01), description="Scoop area, long side by short side, m, along the spoon's heading."
+    )
+    food_depth_m: float = Field(
+        0.008,
+        ge=0.0,
+        le=0.05,
+        description="How far the scoop may follow the food down as the bowl empties, m.",
+    )
+    spoon_threshold: float | None = Field(
+        None,
+        gt=0.0,
+        lt=1.0,
+        description="The spoon check's enough-food correlation for this food (meal.spoon_threshold is "
+        "fitted for rice and peanuts); more/less move it as they move the meal's. None: the meal's.",
+    )
+    grams_line: tuple[float, float] | None = Field(
+        None,
+        description="The spoon check's correlation -> grams line for this food (intercept g, slope g per "
+        "unit); None: vision.spoon's (rice and peanuts).",
+    )
+    above: Vec3 = Field(description="Spoon position above the bowl, m.")
+    above_quaternion: Quat = Field(
+        description="Level, at this bowl's scoop heading: the demonstrated scoop is turned by the yaw "
+        "between it and poses.above_bowl_quaternion (the heading it was recorded at)."
+    )
+
+    @model_validator(mode="after")
+    def _shapes(self) -> BowlPoses:
+        problems = [
+            (f"scoop_rectangle_m[{i}]", f"{side} must be a positive length (m)")
+            for i, side in enumerate(self.scoop_rectangle_m)
+            if side <= 0.0
+        ]
+        norm = math.sqrt(sum(c * c for c in self.above_quaternion))
+        if abs(norm - 1.0) > 1e-3:
+            problems.append(
+                ("above_quaternion", f"must be a unit quaternion (x, y, z, w); its norm is {norm:.4g}")
+            )
+        raise_problems(problems)
+        return self
+
+
+# The sim's second bowl (python -m sim.world prints it).
+SIM_SECOND_BOWL = BowlPoses(
+    name="bowl of peas",
+    food="peas",
+    scoop_center=(0.14, -0.29, 0.03132),
+    scoop_rectangle_m=(0.016, 0.01),
+    food_depth_m=0.008,
+    spoon_threshold=0.985,
+    grams_line=(24.291, -23.612),
+    above=(0.14, -0.29, 0.15),
+    above_quaternion=(0.0, 0.0, 0.5, 0.86603),
+)
+
+
 class PosesConfig(Strict):
     """Taught positions in the base frame (Obi's Teach button): where things are on this table.
 
@@ -299,6 +368,12 @@ class PosesConfig(Strict):
         "spoon comes to it from the robot's side, so it must be in the workspace with its stand-off and "
         "approach poses, and in front of the person (inputs.speech.person_facing) toward the robot.",
     )
+    bowls: tuple[BowlPoses, ...] = Field(
+        (SIM_SECOND_BOWL,),
+        max_length=8,
+        description="The other bowls the spoon scoops from, each with its food and taught poses; the "
+        "feeding bowl above (bowl_scoop_center, above_bowl) stays the one a meal scoops from by default.",
+    )
 
     @model_validator(mode="after")
     def _shapes(self) -> PosesConfig:
@@ -311,6 +386,10 @@ class PosesConfig(Strict):
             norm = math.sqrt(sum(c * c for c in getattr(self, name)))
             if abs(norm - 1.0) > 1e-3:
                 problems.append((name, f"must be a unit quaternion (x, y, z, w); its norm is {norm:.4g}"))
+        foods = [bowl.food for bowl in self.bowls]
+        for i, food in enumerate(foods):
+            if food in foods[:i]:
+                problems.append((f"bowls[{i}].food", f"{food!r} is in two bowls: say which bowl is which"))
         raise_problems(problems)
         return self
 
@@ -436,6 +515,11 @@ class Config(Strict):
             why = self.safety.outside(getattr(self.poses, name))
             if why is not None:
                 problems.append((f"poses.{name}", why))
+        for i, bowl in enumerate(self.poses.bowls):
+            for name in ("above", "scoop_center"):
+                why = self.safety.outside(getattr(bowl, name))
+                if why is not None:
+                    problems.append((f"poses.bowls[{i}].{name}", why))
         if not any(path == "poses.delivery_fallback" for path, _ in problems):
             problems += _fallback_delivery_problems(self)
         raise_problems(problems)

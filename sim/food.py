@@ -63,6 +63,20 @@ FOOD_PROFILES: dict[str, FoodProfile] = {
         rgba=(0.74, 0.52, 0.30, 1.0),
         count=180,
     ),
+    # Green peas, for the second bowl (sim/objects.py): 8 mm across and 0.28 g each (a real pea's size
+    # at water's density), one sim pea for one pea. Buttered peas: they roll, but damped and grippy
+    # enough that a few stay on a level spoon (with rice's 0.9 damping and friction the spoon keeps
+    # 3-7 of them; at 0.5 most roll off as it levels). 140 fill the small bowl about to its rim.
+    "peas": FoodProfile(
+        name="peas",
+        grain_radius=0.004,
+        grain_mass=0.00028,
+        lateral_friction=0.9,
+        spinning_friction=0.001,
+        angular_damping=0.9,
+        rgba=(0.35, 0.70, 0.15, 1.0),
+        count=140,
+    ),
 }
 
 _SLEEP_CHECK_PERIOD = 0.25  # s of sim time
@@ -70,15 +84,17 @@ _STILL_SPEED = 0.01  # m/s
 _STILL_CHECKS = 2  # consecutive still checks before the bowl's grains are put to sleep
 
 
-def bowl_cap_radius() -> float:
+def bowl_cap_radius(bowl: world.BowlGeometry = world.FEEDING_BOWL) -> float:
     """Radius of the sphere whose cap is the bowl's inner surface."""
-    return (world.BOWL_INNER_RADIUS**2 + world.BOWL_DEPTH**2) / (2 * world.BOWL_DEPTH)
+    return (bowl.inner_radius**2 + bowl.depth**2) / (2 * bowl.depth)
 
 
-def bowl_inner_height(r: FloatArray | float) -> FloatArray | float:
+def bowl_inner_height(
+    r: FloatArray | float, bowl: world.BowlGeometry = world.FEEDING_BOWL
+) -> FloatArray | float:
     """Height of the bowl's inner surface above the table at radius ``r`` from its axis."""
-    sphere = bowl_cap_radius()
-    return world.BOWL_FLOOR + sphere - np.sqrt(sphere**2 - np.minimum(r, world.BOWL_INNER_RADIUS) ** 2)
+    sphere = bowl_cap_radius(bowl)
+    return bowl.floor + sphere - np.sqrt(sphere**2 - np.minimum(r, bowl.inner_radius) ** 2)
 
 
 def bowl_mesh(segments: int = 32, rings: int = 10) -> tuple[list[list[float]], list[int]]:
@@ -298,10 +314,12 @@ def configure_physics(client: int) -> None:
     )
 
 
-def drop_positions(profile: FoodProfile, count: int, rng: np.random.Generator) -> FloatArray:
+def drop_positions(
+    profile: FoodProfile, count: int, rng: np.random.Generator, bowl: world.BowlGeometry = world.FEEDING_BOWL
+) -> FloatArray:
     """Grain centres in loose layers following the bowl's inner surface, for the settle run."""
     spacing = 2.1 * profile.grain_radius
-    reach = world.BOWL_INNER_RADIUS - 2 * profile.grain_radius
+    reach = bowl.inner_radius - 2 * profile.grain_radius
     points: list[list[float]] = []
     layer = 0
     while len(points) < 4 * count:  # candidates for a mound, not just the bottom layers
@@ -312,32 +330,38 @@ def drop_positions(profile: FoodProfile, count: int, rng: np.random.Generator) -
                 r = math.hypot(x, y)
                 if r > reach:
                     continue
-                z = float(bowl_inner_height(r)) + 1.2 * profile.grain_radius + layer * spacing
+                z = float(bowl_inner_height(r, bowl)) + 1.2 * profile.grain_radius + layer * spacing
                 jitter = rng.uniform(-0.1, 0.1, size=2) * profile.grain_radius
                 points.append([x + jitter[0], y + jitter[1], z])
         layer += 1
     # A mound in the middle (about 25 degrees, what sticky rice holds), not a flat layer.
     chosen = np.array(points)
     order = np.argsort(np.hypot(chosen[:, 0], chosen[:, 1]) + 2 * chosen[:, 2])
-    return chosen[order[:count]] + world.BOWL_CENTRE
+    return chosen[order[:count]] + np.asarray(bowl.centre)
 
 
-_settled: dict[tuple[str, int, int], FloatArray] = {}
+_settled: dict[tuple[str, int, int, world.BowlGeometry], FloatArray] = {}
 _settled_lock = threading.Lock()
 
 
-def settled_positions(profile: FoodProfile, count: int, seed: int, settle_time: float = 1.5) -> FloatArray:
-    """Grain centres of a pile dropped into the bowl and settled (cached per food, count, seed)."""
-    key = (profile.name, count, seed)
+def settled_positions(
+    profile: FoodProfile,
+    count: int,
+    seed: int,
+    settle_time: float = 1.5,
+    bowl: world.BowlGeometry = world.FEEDING_BOWL,
+) -> FloatArray:
+    """Grain centres of a pile dropped into ``bowl`` and settled (cached per food, count, seed, bowl)."""
+    key = (profile.name, count, seed, bowl)
     with _settled_lock:
         if key not in _settled:
             client = pb.connect(pb.DIRECT)
             try:
                 configure_physics(client)
                 create_table(client)
-                create_bowl(client)
+                create_bowl(client, position=bowl.centre, scale=bowl.scale)
                 grains = _create_grains(
-                    client, profile, drop_positions(profile, count, np.random.default_rng(seed))
+                    client, profile, drop_positions(profile, count, np.random.default_rng(seed), bowl)
                 )
                 for _ in range(int(settle_time * world.PHYSICS_HZ)):
                     pb.stepSimulation(physicsClientId=client)
@@ -350,12 +374,21 @@ def settled_positions(profile: FoodProfile, count: int, seed: int, settle_time: 
 
 
 class Food:
-    """The grains of one world. Engine thread only."""
+    """The grains of one bowl of one world. Engine thread only."""
 
-    def __init__(self, client: int, profile: FoodProfile, count: int, seed: int) -> None:
+    def __init__(
+        self,
+        client: int,
+        profile: FoodProfile,
+        count: int,
+        seed: int,
+        bowl: world.BowlGeometry = world.FEEDING_BOWL,
+    ) -> None:
         self._client = client
         self.profile = profile
-        self.grains: list[int] = _create_grains(client, profile, settled_positions(profile, count, seed))
+        self.bowl = bowl
+        positions = settled_positions(profile, count, seed, bowl=bowl)
+        self.grains: list[int] = _create_grains(client, profile, positions)
         self.grams_eaten = 0.0
         self.grains_eaten = 0
         self._next_sleep_check = 0.0
@@ -384,9 +417,9 @@ class Food:
         return len(self.on_spoon(tool_pose)) * self.grain_grams
 
     def in_bowl(self, positions: FloatArray) -> FloatArray:
-        offset = positions - world.BOWL_CENTRE
-        return (np.hypot(offset[:, 0], offset[:, 1]) < world.BOWL_INNER_RADIUS) & (
-            offset[:, 2] < world.BOWL_FLOOR + world.BOWL_DEPTH + 0.01
+        offset = positions - np.asarray(self.bowl.centre)
+        return (np.hypot(offset[:, 0], offset[:, 1]) < self.bowl.inner_radius) & (
+            offset[:, 2] < self.bowl.rim_height + 0.01
         )
 
     def grams_in_bowl(self) -> float:
@@ -410,8 +443,8 @@ class Food:
         if now < self._next_sleep_check or not self.grains:
             return
         self._next_sleep_check = now + _SLEEP_CHECK_PERIOD
-        offset = tool_position - world.BOWL_CENTRE
-        if math.hypot(offset[0], offset[1]) < world.BOWL_INNER_RADIUS + 0.05 and offset[2] < 0.12:
+        offset = tool_position - np.asarray(self.bowl.centre)
+        if math.hypot(offset[0], offset[1]) < self.bowl.inner_radius + 0.05 and offset[2] < 0.12:
             self._still_checks = 0
             return
         speeds = np.array(

@@ -26,7 +26,7 @@ import pybullet as pb
 
 from feedd.drivers.protocol import FloatArray
 from sim import world
-from sim.food import create_bowl
+from sim.food import FOOD_PROFILES, Food, create_bowl
 from sim.settings import ObjectLayout
 
 Shape = Literal["cylinder", "box", "sphere"]
@@ -46,11 +46,8 @@ _GREY: RGBA = (0.50, 0.52, 0.56, 1.0)
 _APPLE_RED: RGBA = (0.75, 0.10, 0.14, 1.0)
 _BREAD_BROWN: RGBA = (0.62, 0.40, 0.18, 1.0)
 _YELLOW: RGBA = (0.92, 0.80, 0.15, 1.0)
-_PEA_GREEN: RGBA = (0.35, 0.70, 0.15, 1.0)
 
-SECOND_BOWL_SCALE = 0.7  # of the feeding bowl's mesh: 10 cm across inside
-_PEA_RADIUS = 0.006
-_PEA_MASS = 0.0005  # kg
+SECOND_BOWL_SCALE = world.SECOND_BOWL.scale  # of the feeding bowl's mesh: 10 cm across inside
 
 
 @dataclass(frozen=True)
@@ -140,7 +137,7 @@ BREAD = ObjectSpec(
     mass=0.04,
     yaw=0.0,  # long side along x: the hand's bar (across the fingers) then clears the cup and the bottle
 )
-SECOND_BOWL_XY = (0.14, -0.29)
+SECOND_BOWL_XY = (world.SECOND_BOWL.centre[0], world.SECOND_BOWL.centre[1])
 
 
 def second_bowl_spec() -> ObjectSpec:
@@ -230,50 +227,13 @@ def _create_solid(client: int, spec: ObjectSpec) -> int:
     return body
 
 
-def _create_second_bowl(client: int, spec: ObjectSpec) -> int:
-    base = [spec.xy[0], spec.xy[1], world.TABLE_TOP_Z]
-    bowl = create_bowl(client, position=base, scale=SECOND_BOWL_SCALE, rgba=_YELLOW)
-    _create_peas(client, np.array(base))
-    return bowl
-
-
-def _create_peas(client: int, bowl_base: FloatArray) -> list[int]:
-    """One layer of peas on the bowl's floor, asleep until something touches them (they cost nothing)."""
-    floor = world.BOWL_FLOOR * SECOND_BOWL_SCALE
-    reach = world.BOWL_INNER_RADIUS * SECOND_BOWL_SCALE * 0.55
-    spacing = 2.05 * _PEA_RADIUS
-    grid = np.arange(-reach, reach + 1e-9, spacing)
-    positions = [
-        [bowl_base[0] + x, bowl_base[1] + y, bowl_base[2] + floor + _PEA_RADIUS + 0.004]
-        for x in grid
-        for y in grid
-        if x * x + y * y <= reach * reach
-    ]
-    collision = pb.createCollisionShape(pb.GEOM_SPHERE, radius=_PEA_RADIUS, physicsClientId=client)
-    visual = pb.createVisualShape(
-        pb.GEOM_SPHERE, radius=_PEA_RADIUS, rgbaColor=_PEA_GREEN, physicsClientId=client
-    )
-    created = pb.createMultiBody(
-        _PEA_MASS,
-        collision,
-        visual,
-        basePosition=[0, 0, 0],
-        batchPositions=positions,
-        useMaximalCoordinates=True,
-        physicsClientId=client,
-    )
-    peas = [created] if isinstance(created, int) else list(created)
-    for pea in peas:
-        pb.changeDynamics(
-            pea,
-            -1,
-            lateralFriction=0.8,
-            rollingFriction=0.0,
-            angularDamping=0.9,
-            activationState=pb.ACTIVATION_STATE_ENABLE_SLEEPING,
-            physicsClientId=client,
-        )
-    return peas
+def _create_second_bowl(client: int, spec: ObjectSpec) -> tuple[int, Food]:
+    """The second bowl and its peas: a settled pile of grains like the feeding bowl's (sim/food.py), so
+    the spoon scoops them the same way; asleep until the spoon touches them (they cost nothing)."""
+    bowl = world.BowlGeometry((spec.xy[0], spec.xy[1], world.TABLE_TOP_Z), SECOND_BOWL_SCALE)
+    body = create_bowl(client, position=bowl.centre, scale=bowl.scale, rgba=_YELLOW)
+    peas = FOOD_PROFILES[world.SECOND_BOWL_FOOD]
+    return body, Food(client, peas, peas.count, seed=0, bowl=bowl)
 
 
 class TableObjects:
@@ -282,10 +242,15 @@ class TableObjects:
     def __init__(self, client: int, kind: ObjectLayout) -> None:
         self._client = client
         self.specs = layout(kind)
-        self.bodies = [
-            _create_second_bowl(client, spec) if spec.kind == "bowl" else _create_solid(client, spec)
-            for spec in self.specs
-        ]
+        self.bodies: list[int] = []
+        self.foods: list[Food] = []  # the food of each bowl on the table besides the feeding bowl
+        for spec in self.specs:
+            if spec.kind == "bowl":
+                body, food = _create_second_bowl(client, spec)
+                self.foods.append(food)
+            else:
+                body = _create_solid(client, spec)
+            self.bodies.append(body)
 
     def truth(self) -> tuple[ObjectTruth, ...]:
         """Each object's bounding-volume centre where it is now (it may have been moved or knocked)."""

@@ -112,6 +112,7 @@ class SimWorld:
         count = profile.count if settings.grain_count is None else settings.grain_count
         self.food = Food(self.client, profile, count, seed)
         self.objects = TableObjects(self.client, settings.objects)
+        self.foods = (self.food, *self.objects.foods)  # the feeding bowl's and the other bowls' food
         self.cup = Cup(self.client, ml=settings.drink_ml) if settings.cup else None
         self.arm = ArmBody(self.client, arm_slots)
         self.person = Person(self.client, head_motion(settings.head_motion, rng))
@@ -165,9 +166,11 @@ class SimWorld:
         spoon = self._tool_pose[:3, 3]
         self.person.update(now, spoon)
         if self.bites.update(now, spoon, self.person.mouth_position()):
-            self.food.eat(self.food.on_spoon(self._tool_pose))
+            for food in self.foods:
+                food.eat(food.on_spoon(self._tool_pose))
             self.bite_count += 1
-        self.food.maintain_sleep(now, spoon)
+        for food in self.foods:
+            food.maintain_sleep(now, spoon)
         if self.cup is not None:
             self.cup.update(now, self.person.head_pose(), self.person.mouth_position())
 
@@ -190,8 +193,8 @@ class SimWorld:
     def _snapshot(self) -> TruthSnapshot:
         return TruthSnapshot(
             mouth_position=self.person.mouth_position(),
-            grams_on_spoon=self.food.grams_on_spoon(self._tool_pose),
-            grams_eaten=self.food.grams_eaten,
+            grams_on_spoon=sum(food.grams_on_spoon(self._tool_pose) for food in self.foods),
+            grams_eaten=sum(food.grams_eaten for food in self.foods),
             bites=self.bite_count,
             stamp=self.physics_time,
             objects=self.objects.truth(),

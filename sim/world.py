@@ -34,6 +34,45 @@ BOWL_WALL = 0.004
 BOWL_FLOOR = 0.006  # height of the inner bottom above the table
 BOWL_RGBA = (0.78, 0.38, 0.26, 1.0)
 
+
+@dataclass(frozen=True)
+class BowlGeometry:
+    """Where a bowl of the feeding bowl's mesh stands and how it is scaled (every length scales)."""
+
+    centre: tuple[float, float, float]  # on the table, at the bowl's axis
+    scale: float = 1.0
+
+    @property
+    def inner_radius(self) -> float:
+        return BOWL_INNER_RADIUS * self.scale
+
+    @property
+    def depth(self) -> float:
+        return BOWL_DEPTH * self.scale
+
+    @property
+    def floor(self) -> float:
+        return BOWL_FLOOR * self.scale
+
+    @property
+    def rim_height(self) -> float:
+        return (BOWL_FLOOR + BOWL_DEPTH) * self.scale
+
+
+FEEDING_BOWL = BowlGeometry((float(BOWL_CENTRE[0]), float(BOWL_CENTRE[1]), float(BOWL_CENTRE[2])))
+# The second bowl (sim/objects.py): 0.7 of the feeding bowl's mesh, 10 cm across inside, on the person's
+# left of the table, with peas in it.
+SECOND_BOWL = BowlGeometry((0.14, -0.29, 0.0), scale=0.7)
+SECOND_BOWL_FOOD = "peas"
+SECOND_BOWL_NAME = "bowl of peas"  # what the workspace camera's object table calls it
+# Its scoop heading: the spoon points 60 degrees from +x toward +y. Pointing -y (the feeding bowl's
+# heading) the Panda cannot reach this close to its base; from 90 degrees on, the hand 15 cm behind
+# the spoon (its palm 20 cm across) runs into the cup's stand, and below 50 its fingers touch the apple.
+SECOND_BOWL_SCOOP_YAW = math.radians(60.0)
+# A pea is 8 mm across: the spoon's floor must pass under the top peas' centres, not skim their tops
+# as it does rice grains, so the taught scoop centre is this far under the peas' surface.
+PEA_SCOOP_DEPTH = 0.004
+
 # Person: the mouth is where the spoon goes; the head is turned from -x toward the scene camera
 # so the face is about 20 degrees off the camera axis (Haar's frontal detector needs that).
 MOUTH_NOMINAL = np.array([0.72, 0.10, 0.40])
@@ -82,6 +121,18 @@ class TaughtPose:
 
 
 @dataclass(frozen=True)
+class TaughtBowl:
+    """Another bowl the spoon scoops from: the taught poses of its own (config [[poses.bowls]])."""
+
+    name: str
+    food: str
+    scoop_centre: FloatArray
+    above: TaughtPose
+    rectangle: tuple[float, float]  # its scoop area, m: smaller than the feeding bowl's in a small bowl
+    food_depth: float  # how far the scoop may follow the food down, m
+
+
+@dataclass(frozen=True)
 class TaughtPoses:
     home_joints: FloatArray
     home: TaughtPose
@@ -91,6 +142,7 @@ class TaughtPoses:
     scene_camera: TaughtPose  # OpenCV optical frame in the base frame
     bowl_scoop_centre: FloatArray  # the default food's surface above the bowl's centre
     scoop_yaw: float  # the demo's spoon heading: the scoop rectangle's long side should lie along it
+    bowls: tuple[TaughtBowl, ...] = ()
 
     def as_toml(self) -> str:
         def vec(values: FloatArray | None) -> str:
@@ -113,6 +165,21 @@ class TaughtPoses:
             f"spoon_calibration_joints = {vec(calibration.joints)}",
             f"delivery_fallback = {vec(self.mouth_nominal)}  # the nominal mouth",
             "",
+        ]
+        for bowl in self.bowls:
+            lines += [
+                "[[poses.bowls]]",
+                f'name = "{bowl.name}"',
+                f'food = "{bowl.food}"',
+                f"scoop_center = {vec(bowl.scoop_centre)}",
+                f"scoop_rectangle_m = {vec(np.array(bowl.rectangle))}",
+                f"food_depth_m = {bowl.food_depth:.5f}",
+                f"above = {vec(bowl.above.position)}",
+                f"above_quaternion = {vec(bowl.above.quaternion)}",
+                f"above_joints = {vec(bowl.above.joints)}",
+                "",
+            ]
+        lines += [
             "[scene_camera]  # OpenCV optical frame (x right, y down, z forward)",
             f"position = {vec(self.scene_camera.position)}",
             f"quaternion = {vec(self.scene_camera.quaternion)}",
@@ -147,6 +214,20 @@ def taught_poses() -> TaughtPoses:
     above = reach(BOWL_CENTRE + np.array([0.0, 0.0, ABOVE_BOWL_HEIGHT]), yaw_quaternion(SCOOP_YAW))
     calibration = reach(CALIBRATION_TOOL_POSITION, yaw_quaternion(CALIBRATION_YAW))
     camera = look_at_pose(SCENE_CAMERA_EYE, SCENE_CAMERA_TARGET)
+    peas = FOOD_PROFILES[SECOND_BOWL_FOOD]
+    second = np.asarray(SECOND_BOWL.centre)
+    pea_bed = settled_positions(peas, peas.count, 0, bowl=SECOND_BOWL)  # the pile sim/objects.py creates
+    pea_surface = food_surface_height(pea_bed, second[:2], peas.grain_radius)
+    second_bowl = TaughtBowl(
+        name=SECOND_BOWL_NAME,
+        food=SECOND_BOWL_FOOD,
+        scoop_centre=np.array([second[0], second[1], pea_surface - PEA_SCOOP_DEPTH]),
+        above=reach(second + np.array([0.0, 0.0, ABOVE_BOWL_HEIGHT]), yaw_quaternion(SECOND_BOWL_SCOOP_YAW)),
+        # The pea bed is a mound 6 cm across: off its top by more than a centimetre the spoon passes over
+        # the peas (measured: no pea in 5 of 6 scoops 1 cm off the centre).
+        rectangle=(0.016, 0.01),
+        food_depth=0.008,  # one pea
+    )
     return TaughtPoses(
         home_joints=home.joints if home.joints is not None else IK_SEED,
         home=home,
@@ -156,6 +237,7 @@ def taught_poses() -> TaughtPoses:
         scene_camera=TaughtPose(camera[:3, 3].copy(), matrix_quaternion(camera[:3, :3])),
         bowl_scoop_centre=np.array([BOWL_CENTRE[0], BOWL_CENTRE[1], surface]),
         scoop_yaw=SCOOP_YAW,
+        bowls=(second_bowl,),
     )
 
 

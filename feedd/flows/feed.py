@@ -17,7 +17,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from feedd.commands import Command, CommandKind
-from feedd.config import Autonomy, SpoonTilt
+from feedd.config import Autonomy, BowlPoses, PosesConfig, SpoonTilt
 from feedd.drivers.protocol import Arm, FloatArray, GroundTruth, ToolName
 from feedd.errors import SafetyFault
 from feedd.events import EventKind
@@ -25,11 +25,11 @@ from feedd.flows.tools import holding, take_spoon
 from feedd.motion.delivery import DeliveryGeometry, pose_in_front, tilt_goal, tracking_goal
 from feedd.motion.limits import SpeedProfile
 from feedd.motion.motion import GoalProvider, MotionResult, MotionStep, fixed_goal
-from feedd.motion.rotations import angle_between
+from feedd.motion.rotations import angle_between, matrix_to_quat, quat_to_matrix
 from feedd.motion.scoop import ScoopDemo, ScoopPointPolicy, ScoopReplay, choose_scoop_point, load_scoop_demo
 from feedd.runtime.context import Flow, FlowContext, FlowResult, Outcome, Step
 from feedd.runtime.machine import Core, StateSpec, Transition, transition
-from feedd.scene.resolve import food_refusal
+from feedd.scene.resolve import food_refusal, food_words
 from feedd.store.records import ResumableMeal
 from feedd.vision.mouth import MouthEstimate
 from feedd.vision.spoon import (
@@ -109,6 +109,8 @@ class Scoop(FlowResult):
     enough: bool
     path_length_m: float
     truth: dict[str, Any] = field(default_factory=dict)
+    food: str = ""  # what the bowl holds, and which bowl the scoop came from
+    bowl: str = ""
 
 
 @dataclass(frozen=True)
@@ -125,6 +127,8 @@ class Bite(FlowResult):
     path_length_m: float
     duration_s: float
     truth: dict[str, Any] = field(default_factory=dict)
+    food: str = ""  # what the bowl holds, and which bowl the bite came from
+    bowl: str = ""
 
 
 # ---------------------------------------------------------------------- ground truth (evaluation)
@@ -165,6 +169,78 @@ class TruthProbe:
         person may have moved away after biting)."""
         eaten = self.truth.grams_eaten() - self._eaten_at_bite_start
         return {"true_grams": round(eaten, 3), "spoon_to_mouth_after_m": round(self._spoon_to_mouth(), 4)}
+
+
+# ---------------------------------------------------------------------- the bowls
+
+FEEDING_BOWL = "feeding bowl"
+
+
+@dataclass(frozen=True, eq=False)
+class Bowl:
+    """A bowl the spoon scoops from, with its taught poses: the feeding bowl (poses.bowl_scoop_center,
+    poses.above_bowl), or another one of poses.bowls, whose scoop is the demo turned to its heading."""
+
+    name: str
+    food: str
+    scoop_centre: FloatArray
+    rectangle: tuple[float, float]
+    rectangle_yaw: float
+    food_depth: float
+    above: tuple[FloatArray, FloatArray]  # position, quaternion
+    turn: FloatArray | None = None  # rotation of the demo (base frame); None: as recorded
+    spoon_threshold: float | None = None  # enough food for this food; None: the meal's setting
+    grams_line: tuple[float, float] | None = None  # its correlation -> grams; None: vision.spoon's
+
+    @classmethod
+    def feeding(cls, poses: PosesConfig, food: str) -> Bowl:
+        return cls(
+            FEEDING_BOWL,
+            food,
+            np.asarray(poses.bowl_scoop_center, dtype=float),
+            poses.scoop_rectangle_m,
+            poses.scoop_rectangle_yaw_rad,
+            poses.food_depth_m,
+            (np.asarray(poses.above_bowl, dtype=float), np.asarray(poses.above_bowl_quaternion, dtype=float)),
+        )
+
+    @classmethod
+    def taught(cls, poses: PosesConfig, bowl: BowlPoses) -> Bowl:
+        # The demo was recorded at the feeding bowl's heading (above_bowl_quaternion): turned by the
+        # rotation from that heading to this bowl's, it scoops along this bowl's heading.
+        turn = quat_to_matrix(bowl.above_quaternion) @ quat_to_matrix(poses.above_bowl_quaternion).T
+        heading = quat_to_matrix(bowl.above_quaternion)[:, 0]
+        return cls(
+            bowl.name,
+            bowl.food,
+            np.asarray(bowl.scoop_center, dtype=float),
+            bowl.scoop_rectangle_m,
+            math.atan2(float(heading[1]), float(heading[0])),
+            bowl.food_depth_m,
+            (np.asarray(bowl.above, dtype=float), np.asarray(bowl.above_quaternion, dtype=float)),
+            turn,
+            bowl.spoon_threshold,
+            bowl.grams_line,
+        )
+
+    def demo(self, demo: ScoopDemo) -> ScoopDemo:
+        """The demonstrated scoop for this bowl: as recorded, or turned to its heading."""
+        if self.turn is None:
+            return demo
+        quaternions = np.array([matrix_to_quat(self.turn @ quat_to_matrix(q)) for q in demo.quaternions])
+        for i in range(1, len(quaternions)):  # keep them sign-continuous for the interpolation
+            if float(quaternions[i] @ quaternions[i - 1]) < 0.0:
+                quaternions[i] = -quaternions[i]
+        return ScoopDemo(demo.times, demo.positions @ self.turn.T, quaternions, demo.rate_hz, demo.frame)
+
+
+def bowl_for(food: str, bowls: tuple[Bowl, ...]) -> Bowl | None:
+    """The bowl that holds ``food`` as a person names it ("peas", "the green peas", "bowl of peas")."""
+    said = food_words(food)
+    for bowl in bowls:
+        if said & (food_words(bowl.food) | food_words(bowl.name)) - {"bowl"}:
+            return bowl
+    return None
 
 
 # ---------------------------------------------------------------------- the flow
@@ -222,7 +298,12 @@ class FeedFlow(Flow):
         self.rng = np.random.default_rng(ctx.config.driver.seed)
         self.spoon_cal: SpoonCalibration | None = None
         self.meal: MealRun | None = None
-        self.food_sunk_m = 0.0  # how far the food surface has sunk below the taught scoop centre
+        # How far each bowl's food surface has sunk below its taught scoop centre (by bowl name).
+        self.food_sunk_m: dict[str, float] = {}
+        self.bowl: Bowl | None = None  # the bowl the meal scoops from; None: the feeding bowl
+        self._asked_bowl: Bowl | None = None  # named by the command being taken ("feed me the peas")
+        self._bite_bowl: Bowl | None = None  # the bowl of the bite in progress (its re-scoops too)
+        self._demos: dict[str, ScoopDemo] = {}
         self._new_bite = True
         self._bite_after_calibration = False
         self._scoop_point: FloatArray = np.zeros(3)
@@ -299,23 +380,49 @@ class FeedFlow(Flow):
     def config_food(self) -> str:
         return self.ctx.driver_info.food or "rice"
 
+    def feeding_bowl(self) -> Bowl:
+        return Bowl.feeding(self.ctx.config.poses, self.config_food)
+
+    def other_bowls(self) -> tuple[Bowl, ...]:
+        poses = self.ctx.config.poses
+        return tuple(Bowl.taught(poses, bowl) for bowl in poses.bowls)
+
+    def bowl_for_food(self, food: str) -> Bowl | None:
+        """The taught bowl that holds ``food`` (the feeding bowl first), or None."""
+        feeding = self.feeding_bowl()
+        return bowl_for(food, (feeding, *self.other_bowls()))
+
     def prepare(self, command: Command) -> CommandKind | Outcome | None:
         kind = command.kind
+        self._asked_bowl = None
         if kind in (CommandKind.MORE, CommandKind.LESS):
             if self.ctx.state not in {*(spec.state for spec in STATES), *Core}:
                 return None  # another flow's state (the drink's "less" tilts the cup back): its command
             return self._bite_size(kind)
         if kind is CommandKind.FEED:
             food = command.args.get("food")
-            if food is not None and food != self.config_food:
-                return False, food_refusal(str(food), self.config_food), "not_available"
+            if food is not None:
+                asked = self.bowl_for_food(str(food))
+                if asked is None:
+                    others = [bowl.food for bowl in self.other_bowls()]
+                    return False, food_refusal(str(food), self.config_food, others), "not_available"
+                self._asked_bowl = asked
             kind = CommandKind.START_MEAL if self.meal is None else CommandKind.GO
         if kind is CommandKind.GO and self._calibrating_for_start and self.ctx.state is S.CALIBRATING:
             self.pending_go = True
+            if self._asked_bowl is not None:
+                self.bowl = self._asked_bowl
             self.ctx.publish_state(S.CALIBRATING, "pending_go")
             return True, "", "ok"
         if kind is CommandKind.START_MEAL:
-            self._meal_food = str(command.args.get("food", self.config_food))
+            food = command.args.get("food")
+            if self._asked_bowl is None and food is not None:
+                # start_meal {"food": "peas"} scoops from the bowl of peas; any other food is the meal's
+                # label on the feeding bowl, as it always was.
+                self._asked_bowl = bowl_for(str(food), self.other_bowls())
+            self._meal_food = (
+                self._asked_bowl.food if self._asked_bowl is not None else str(food or self.config_food)
+            )
         asked = command.args.get("meal_id")
         if kind is CommandKind.RESUME_MEAL and asked not in (None, self._resumable_id()):
             return False, f"meal {asked!r} is not the interrupted meal", "not_available"
@@ -333,8 +440,14 @@ class FeedFlow(Flow):
     def entered(self, before: StrEnum, after: StrEnum, trigger: str) -> None:
         if trigger == "start_meal":
             self._open_meal()
+            self.bowl = self._asked_bowl  # None: the feeding bowl
         elif trigger == "resume_meal":
+            food = self.resumable.food if self.resumable is not None else None
             self._open_meal(resume=self.resumable)
+            self.bowl = bowl_for(food, self.other_bowls()) if food else None
+        elif trigger == "go" and self._asked_bowl is not None:
+            self.bowl = self._asked_bowl  # "feed me the peas" in an open meal: the next bite is peas
+        self._asked_bowl = None
         if trigger == "at_mouth":
             self.tilted, self._bite_deadline = False, None
         self._bite_after_calibration = trigger == "go" and after is S.CALIBRATING
@@ -431,12 +544,26 @@ class FeedFlow(Flow):
 
     # ------------------------------------------------------------------ perception
 
+    def _spoon_threshold(self) -> float:
+        """The meal's enough-food threshold, or the bite's bowl's own one moved as more/less moved the
+        meal's (the fitted line is rice's and peanuts': a spoon of peas never weighs rice's 4 g)."""
+        threshold = self.ctx.settings.spoon_threshold
+        bowl = self._bite_bowl
+        if bowl is None or bowl.spoon_threshold is None:
+            return threshold
+        moved = threshold - self.ctx.config.meal.spoon_threshold
+        return float(np.clip(bowl.spoon_threshold + moved, 0.05, 0.999))
+
     def _spoon_params(self) -> SpoonCheckParams:
         s = self.ctx.config.vision.spoon
+        bowl = self._bite_bowl
+        intercept, slope = (
+            bowl.grams_line if bowl is not None and bowl.grams_line else (s.grams_intercept, s.grams_slope)
+        )
         return SpoonCheckParams(
-            threshold=self.ctx.settings.spoon_threshold,
-            grams_intercept=s.grams_intercept,
-            grams_slope=s.grams_slope,
+            threshold=self._spoon_threshold(),
+            grams_intercept=intercept,
+            grams_slope=slope,
             empty_logit_intercept=s.empty_logit_intercept,
             empty_logit_slope=s.empty_logit_slope,
         )
@@ -522,26 +649,32 @@ class FeedFlow(Flow):
             self._begin_bite(meal)
         meal.attempt += 1
         meal.spoon_checked = False
-        poses = ctx.config.poses
+        bowl = self._bite_bowl or self.feeding_bowl()
         policy = ScoopPointPolicy(
             mode=ctx.settings.scoop_policy.value,
-            size_x=poses.scoop_rectangle_m[0],
-            size_y=poses.scoop_rectangle_m[1],
-            yaw=poses.scoop_rectangle_yaw_rad,
+            size_x=bowl.rectangle[0],
+            size_y=bowl.rectangle[1],
+            yaw=bowl.rectangle_yaw,
         )
         # The food surface sinks as the meal goes on; follow it down (learnt from short scoops).
-        surface = np.asarray(poses.bowl_scoop_center) - np.array([0.0, 0.0, self.food_sunk_m])
+        surface = bowl.scoop_centre - np.array([0.0, 0.0, self.food_sunk_m.get(bowl.name, 0.0)])
         point = choose_scoop_point(surface, policy, self.rng)
         self._scoop_point = point
-        replay = ScoopReplay(self.scoop_demo, point, ctx.settings.scoop_speed_factor)
-        above = fixed_goal(poses.above_bowl, poses.above_bowl_quaternion)
+        replay = ScoopReplay(self._demo_for(bowl), point, ctx.settings.scoop_speed_factor)
+        above = fixed_goal(*bowl.above)
         await self._go_checked("above_bowl", above)
         await self._go_checked("to_scoop", fixed_goal(*replay.start_pose()))
         await self._go_checked("scoop", replay.goal(), speed=replay.tracking_speed(ctx.speed_profile()))
         await self._go_checked("lift", above)
         await ctx.fire("scooped")
 
+    def _demo_for(self, bowl: Bowl) -> ScoopDemo:
+        if bowl.name not in self._demos:
+            self._demos[bowl.name] = bowl.demo(self.scoop_demo)
+        return self._demos[bowl.name]
+
     def _begin_bite(self, meal: MealRun) -> None:
+        self._bite_bowl = self.bowl or self.feeding_bowl()
         meal.bite_index += 1
         meal.attempt = 0
         meal.bite_started = self.ctx.now()
@@ -571,11 +704,13 @@ class FeedFlow(Flow):
                 enough=check.enough_food,
                 path_length_m=round(meal.bite_path_m, 4),
                 truth=self.probe.scoop_fields() if self.probe else {},
+                **self._bite_food(),
             )
         )
         if not check.enough_food:
-            poses = ctx.config.poses
-            self.food_sunk_m = min(self.food_sunk_m + poses.scoop_deeper_m, poses.food_depth_m)
+            bowl = self._bite_bowl or self.feeding_bowl()
+            sunk = self.food_sunk_m.get(bowl.name, 0.0) + ctx.config.poses.scoop_deeper_m
+            self.food_sunk_m[bowl.name] = min(sunk, bowl.food_depth)
         if check.enough_food:
             await ctx.next("scoop_ok", S.TO_STANDOFF)
         elif meal.attempt <= ctx.settings.max_rescoops:
@@ -724,8 +859,13 @@ class FeedFlow(Flow):
                 path_length_m=round(meal.bite_path_m, 4),
                 duration_s=round(self.ctx.now() - meal.bite_started, 3),
                 truth=truth,
+                **self._bite_food(),
             )
         )
+
+    def _bite_food(self) -> dict[str, str]:
+        bowl = self._bite_bowl or self.bowl or self.feeding_bowl()
+        return {"food": bowl.food, "bowl": bowl.name}
 
     async def _retreat(self) -> None:
         """Back away from the face first, then home. Cancel always finishes this."""

@@ -96,20 +96,30 @@ def resolve(
 # Food the workspace camera names that stands on the table by itself (not in a bowl): handed over.
 SOLID_FOODS = frozenset({"bread", "apple", "toast", "roll", "bun"})
 SECOND_BOWL_FOODS = frozenset({"pea", "peas"})  # the sim's second bowl (sim/objects.py)
+_FUNCTION_WORDS = frozenset({"the", "a", "an", "of", "some", "with", "my", "more"})
 
 
-def food_refusal(food: str, bowl_food: str) -> str:
-    """Why "feed me the <food>" is refused when the feeding bowl holds ``bowl_food``, honestly: a
-    solid food is handed over, not scooped; the second bowl's food cannot be scooped yet."""
+def food_words(food: str) -> frozenset[str]:
+    """The words of a food as said, singular, without articles: "the green peas" -> {green, pea}."""
+    return frozenset(_singular(w) for w in food.lower().split() if w not in _FUNCTION_WORDS)
+
+
+def food_refusal(food: str, bowl_food: str, other_bowls: Sequence[str] = ()) -> str:
+    """Why "feed me the <food>" is refused when the feeding bowl holds ``bowl_food`` and the other taught
+    bowls hold ``other_bowls``, honestly: a solid food is handed over, not scooped; a food that is in
+    no taught bowl is not on this table, and the answer says what is."""
     words = food.split()
     head = _singular(words[-1]) if words else food
     if head in SOLID_FOODS:
         return f"the {head} is not in a bowl: say give me the {head}"
-    if head in SECOND_BOWL_FOODS or food in SECOND_BOWL_FOODS:
+    if not other_bowls and (head in SECOND_BOWL_FOODS or food in SECOND_BOWL_FOODS):
+        # The sim's table has a second bowl of peas; without its taught poses the spoon cannot reach it.
         return (
-            f"the peas are in the second bowl, and the spoon scoops only from the feeding bowl "
-            f"({bowl_food}) so far"
+            f"the peas are in the second bowl, whose place is not taught (config [[poses.bowls]]); "
+            f"the spoon scoops only from the feeding bowl ({bowl_food})"
         )
+    if other_bowls:
+        return f"there is no {food} on this table (the bowls hold {' and '.join([bowl_food, *other_bowls])})"
     return f"there is no {food} on this table (the bowl holds {bowl_food})"
 
 
