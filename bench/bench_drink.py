@@ -1,13 +1,15 @@
-"""Benchmark of the drink flow in the sim: time per drink (median over runs), ml drunk and spilled per
-sip, and the mouth error under cup occlusion.
+"""Benchmark of the drink flow in the sim: success count, time per drink (median and p90 of sim time,
+and wall time), ml drunk and spilled per sip, and the mouth error under cup occlusion.
 
-    .venv/bin/python bench/bench_drink.py --runs 3 --seed 1 [--json]
+    .venv/bin/python bench/bench_drink.py --runs 13 --seed 20 [--json]
 
-The drinks run as ``feedd demo --flow drink`` does (the demo is the person). The mouth error: during
-each drink, every scene frame taken while the cup is at or near the lips (the rim within 10 cm of the
-true mouth) goes to a second OccludedMouth (calibrated on the first unoccluded frame of the run) and
-its estimate is compared with the sim's true mouth (evaluation only). The depth image at the mouth
-pixel is reported too: what a depth-only reading would have given (it sees the cup).
+The drinks run as ``feedd demo --flow drink --runs N --seed S`` does (the demo is the person; run i is
+a fresh sim world seeded S + i). The mouth error: every estimate the flow's own occluded-mouth
+estimator makes (feedd/vision/occluded_mouth.py, the forehead/cheek plane shifted by u) is compared
+with the sim's true mouth (evaluation only), over the frames in which the cup or the hand hides the
+mouth: the depth image at the true mouth's pixel is more than 1 cm nearer than the true mouth. The
+true mouth is read when the estimate is made, at most one control tick after the frame (the head
+drifts at most about 2 cm/s: under 1 mm). Counted too: how many hidden-mouth frames gave no estimate.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import statistics
 import sys
 from pathlib import Path
 from typing import Any
@@ -25,25 +28,38 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from feedd.config import load_config
 from feedd.demos import drink as demo
-from feedd.drivers.protocol import ToolName
-from feedd.motion.tools import with_tool
-from feedd.vision.face import mouth_pixel
-from feedd.vision.geometry import camera_to_base, pixel_ray, robust_depth
-from feedd.vision.occluded_mouth import OccludedMouth
+from feedd.drivers.protocol import Frame
+from feedd.vision.geometry import base_to_camera, project
 
-NEAR_LIPS_M = 0.10
+HIDDEN_NEARER_M = 0.01  # the depth at the true mouth's pixel this much nearer: something hides it
 
 
-def _percentiles(values: list[float]) -> dict[str, float | None]:
+def _percentiles(values: list[float], scale: float = 1.0) -> dict[str, float | int | None]:
     if not values:
-        return {"n": 0, "median_cm": None, "p90_cm": None, "max_cm": None}
-    arr = np.array(values) * 100
+        return {"n": 0, "median": None, "p90": None, "max": None}
+    arr = np.array(values) * scale
     return {
         "n": len(values),
-        "median_cm": round(float(np.median(arr)), 2),
-        "p90_cm": round(float(np.percentile(arr, 90)), 2),
-        "max_cm": round(float(np.max(arr)), 2),
+        "median": round(float(np.median(arr)), 1),
+        "p90": round(float(np.percentile(arr, 90)), 1),
+        "max": round(float(np.max(arr)), 1),
     }
+
+
+def mouth_hidden(frame: Frame, mouth: np.ndarray) -> bool | None:
+    """Whether something stands in front of the true ``mouth`` in ``frame`` (None: out of view)."""
+    if frame.depth is None:
+        return None
+    in_camera = base_to_camera(mouth, frame.camera_pose)
+    if float(in_camera[2]) <= 0.0:
+        return None
+    pixel = project(in_camera, frame.intrinsics)
+    u, v = round(pixel[0]), round(pixel[1])
+    height, width = frame.depth.shape
+    if not (0 <= u < width and 0 <= v < height):
+        return None
+    seen = float(frame.depth[v, u])
+    return bool(np.isfinite(seen) and seen < float(in_camera[2]) - HIDDEN_NEARER_M)
 
 
 async def main(runs: int, seed: int) -> dict[str, Any]:
@@ -55,52 +71,30 @@ async def main(runs: int, seed: int) -> dict[str, Any]:
             "inputs": {"udp": {"enabled": False}, "lsl": {"enabled": False}},
         }
     )
-    plane_errors: list[float] = []
-    depth_errors: list[float] = []
+    hidden_errors: list[float] = []
+    visible_errors: list[float] = []
+    hidden_without_estimate = [0]
     original = demo._one_drink
 
     async def measured(daemon: Any, sub: Any, run_index: int) -> dict[str, Any]:
-        estimator = OccludedMouth()
-        camera = daemon.driver.cameras["scene"]
         truth = daemon.driver.truth
-        rim = with_tool(daemon.driver.arm.kinematics, daemon.driver.info.tools[ToolName.CUP_RIM])
-        seen = {"seq": -1}
+        flow = next(f for f in daemon.controller.flows if f.name == "drink")
+        estimator = flow.sensing.occluded  # the flow's own (CameraSensing)
+        estimate = estimator.estimate
 
-        async def watch() -> None:
-            while True:
-                await asyncio.sleep(0.02)
-                frame = camera.latest()
-                if frame is None or frame.sequence == seen["seq"] or frame.depth is None:
-                    continue
-                seen["seq"] = frame.sequence
-                mouth = truth.mouth_position()
-                at = rim.tool_pose(daemon.driver.arm.joint_state().positions)[:3, 3]
-                near = float(np.linalg.norm(at - mouth)) < NEAR_LIPS_M
-                try:
-                    if estimator.offset is None:
-                        if not near:
-                            estimator.calibrate(frame)
-                        continue
-                    if not near:
-                        continue
-                    estimate = estimator.estimate(frame)
-                except Exception:
-                    continue
-                if estimate is None:
-                    continue
-                plane_errors.append(float(np.linalg.norm(estimate.position - mouth)))
-                z = robust_depth(frame.depth, mouth_pixel(estimate.face), 3)
-                if z is not None:
-                    point = camera_to_base(
-                        pixel_ray(mouth_pixel(estimate.face), frame.intrinsics) * z, frame.camera_pose
-                    )
-                    depth_errors.append(float(np.linalg.norm(point - mouth)))
+        def measured_estimate(frame: Frame) -> Any:
+            result = estimate(frame)
+            mouth = np.asarray(truth.mouth_position(), dtype=float)
+            hidden = mouth_hidden(frame, mouth)
+            if hidden and result is None:
+                hidden_without_estimate[0] += 1
+            elif result is not None and hidden is not None:
+                error = float(np.linalg.norm(result.position - mouth))
+                (hidden_errors if hidden else visible_errors).append(error)
+            return result
 
-        task = asyncio.create_task(watch())
-        try:
-            return await original(daemon, sub, run_index)
-        finally:
-            task.cancel()
+        estimator.estimate = measured_estimate
+        return await original(daemon, sub, run_index)
 
     demo._one_drink = measured
     try:
@@ -108,28 +102,44 @@ async def main(runs: int, seed: int) -> dict[str, Any]:
     finally:
         demo._one_drink = original
     per_run = summary["per_run"]
-    sips = [s for r in per_run for s in range(r["sips"])]
-    ml = [r["ml"] for r in per_run]
-    spilled = [r["spilled_ml"] for r in per_run]
+    ok = [r for r in per_run if r["ok"]]
+    sips = sum(r["sips"] for r in per_run)
+    drink_s = [r["duration_s"] for r in ok]
+    wall_s = [r["wall_s"] for r in ok]
     return {
         "runs": runs,
+        "seeds": summary["seeds"],
         "succeeded": summary["succeeded"],
-        "median_drink_s": summary["median_duration_s"],
-        "drink_s": [r["duration_s"] for r in per_run],
-        "sips": len(sips),
-        "ml_per_run": ml,
-        "spilled_ml_per_run": spilled,
-        "ml_per_sip": round(sum(ml) / max(1, len(sips)), 1),
-        "spilled_ml_per_sip": round(sum(spilled) / max(1, len(sips)), 1),
-        "mouth_error_under_cup_plane": _percentiles(plane_errors),
-        "mouth_error_under_cup_depth_only": _percentiles(depth_errors),
+        "failed": {
+            r["seed"]: r.get("stopped") or r.get("faults") or r.get("refused") for r in per_run if not r["ok"]
+        },
+        "drink_sim_s": {
+            "median": round(statistics.median(drink_s), 1) if drink_s else None,
+            "p90": round(float(np.percentile(drink_s, 90)), 1) if drink_s else None,
+        },
+        "drink_wall_s": {
+            "median": round(statistics.median(wall_s), 1) if wall_s else None,
+            "p90": round(float(np.percentile(wall_s, 90)), 1) if wall_s else None,
+        },
+        "sips": sips,
+        "ml_per_sip": round(sum(r["ml"] for r in per_run) / max(1, sips), 1),
+        "spilled_ml_per_sip": round(sum(r["spilled_ml"] for r in per_run) / max(1, sips), 1),
+        "per_run": [
+            {
+                k: r.get(k)
+                for k in ("seed", "ok", "sips", "ml", "spilled_ml", "duration_s", "wall_s", "faults")
+            }
+            for r in per_run
+        ],
+        "mouth_error_mm_mouth_hidden": _percentiles(hidden_errors, 1000.0),
+        "mouth_hidden_frames_without_estimate": hidden_without_estimate[0],
+        "mouth_error_mm_mouth_visible": _percentiles(visible_errors, 1000.0),
         "wall_s": summary["wall_s"],
-        "seed": seed,
     }
 
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--runs", type=int, default=3)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--json", action="store_true")

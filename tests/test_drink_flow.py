@@ -72,13 +72,15 @@ class CupArm(FakeArm):
 
 
 class FakeSensing:
-    """The cup where it stands and a mouth stamped now (or, with ``mouth_fresh`` False, never again)."""
+    """The cup where it stands and a mouth stamped now (or, with ``mouth_fresh`` False, never again; with
+    ``seeing`` False the last estimate stays and ages: the face hidden)."""
 
     def __init__(self) -> None:
         self.cup: CupSighting | None = CupSighting(
             CUP_TOP.copy(), 3000, (30, 110, 86, 80), (70.0, 150.0), 0.0
         )
         self.mouth_fresh = True
+        self.seeing = True
         self.calibrated = 0
         self._now = 0.0
 
@@ -91,7 +93,7 @@ class FakeSensing:
 
     async def track_mouth(self, ctx: FlowContext) -> None:
         while True:
-            if self.mouth_fresh:
+            if self.mouth_fresh and self.seeing:
                 self._now = ctx.now()
             await ctx.timers.next_tick()
 
@@ -251,6 +253,51 @@ async def test_without_a_fresh_mouth_nothing_moves_toward_the_face(
     assert closest > 0.25, f"the cup came {closest:.2f} m from the mouth without a fresh estimate"
     faults = [e.data["code"] for e in events if e.kind is EventKind.FAULT]
     assert "face_lost" in faults and not arm.cup_held and not arm.cup_dropped_in_air
+
+
+@pytest.mark.parametrize("drinking", [{"autonomy": "bite"}], indirect=True)
+async def test_the_tilted_hand_may_hide_the_face_within_a_sip_but_a_sip_starts_only_on_a_fresh_mouth(
+    drinking: tuple[Runtime, CupArm, FakeSensing, list[Any]],
+) -> None:
+    runtime, _arm, sensing, events = drinking
+    assert (await _submit(runtime, CommandKind.DRINK)).accepted
+    await _until(runtime, S.AT_LIPS)
+    assert (await _submit(runtime, CommandKind.GO)).accepted
+    await _until(runtime, S.AT_LIPS)
+    # Tilted, the hand hides the whole face (as in the sim): the next step of the same sip still goes.
+    sensing.seeing = False
+    assert (await _submit(runtime, CommandKind.GO)).accepted
+    await _until(runtime, S.AT_LIPS)
+    assert runtime.status()["drink"]["tilt_deg"] == pytest.approx(60.0, abs=2.5)
+    assert (await _submit(runtime, CommandKind.LESS)).accepted
+    await _until(runtime, S.MOVING_AWAY, S.RETURNING, Core.IDLE)
+    await _until(runtime, Core.IDLE)
+    assert not [e for e in events if e.kind is EventKind.FAULT], "no face_lost within the sip"
+    # A new drink with the face still hidden: it never gets to the lips (the carry holds, then gives up).
+    events.clear()
+    assert (await _submit(runtime, CommandKind.DRINK)).accepted
+    await _until(runtime, S.CARRYING)
+    await _until(runtime, Core.IDLE)
+    assert "face_lost" in [e.data["code"] for e in events if e.kind is EventKind.FAULT]
+
+
+@pytest.mark.parametrize("drinking", [{"autonomy": "bite"}], indirect=True)
+async def test_the_first_tilt_of_a_sip_holds_for_a_fresh_mouth_then_gives_up_without_tilting(
+    drinking: tuple[Runtime, CupArm, FakeSensing, list[Any]],
+) -> None:
+    runtime, arm, sensing, events = drinking
+    assert (await _submit(runtime, CommandKind.DRINK)).accepted
+    await _until(runtime, S.AT_LIPS)
+    sensing.seeing = False
+    for _ in range(int(runtime.config.control.tick_hz)):  # a second: the last estimate goes stale
+        await runtime.timers.next_tick()
+    before = arm.q.copy()
+    assert (await _submit(runtime, CommandKind.GO)).accepted
+    await _until(runtime, S.RETURNING)
+    assert _moved(arm, before) < 1e-9, "no tilt from a stale mouth"
+    assert "face_lost" in [e.data["code"] for e in events if e.kind is EventKind.FAULT]
+    await _until(runtime, Core.IDLE)
+    assert not arm.cup_held and not arm.cup_dropped_in_air
 
 
 SUB_TASKS = [

@@ -6,12 +6,14 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 
 from feedd.drivers.protocol import Frame
 from feedd.errors import BadInput
 from feedd.vision.cup import cup_mask, find_cup
+from feedd.vision.face import detect_faces
 from feedd.vision.occluded_mouth import OccludedMouth
 from feedd.vision.synthetic import Head, Occluder, face_scene, scene_intrinsics
 from sim import world
@@ -40,18 +42,20 @@ def test_mouth_under_the_cup_comes_from_the_shifted_plane_within_2_cm() -> None:
     assert mouth.latest(1.0, max_age=0.5) is not None and mouth.latest(2.0, max_age=0.5) is None
 
 
-def test_a_lost_face_box_stands_in_for_a_while_only() -> None:
+def test_a_lost_face_is_found_again_for_a_while_only() -> None:
     mouth = OccludedMouth()
     mouth.calibrate(face_scene([Head((0.0, 0.0, 0.6))]).frame)
     scene = face_scene([Head((0.0, 0.0, 0.6))], stamp=1.0)
-    # The same depth, but a colour image in which no face can be found (the hand covers it).
-    blank = scene.frame.rgb.copy()
-    blank[:] = 128
-    hidden = Frame(blank, scene.frame.depth, 2.0, scene.frame.intrinsics, scene.frame.camera_pose, 2)
-    found = mouth.estimate(hidden)
+    box = scene.heads[0].face_box
+    # The same face, half hidden by the arm: the detector loses it, its patches find it again.
+    hidden = _arm_over(scene.frame, (box.x, box.y, box.width, box.height), nearer_m=0.12)
+    found = mouth.estimate(_restamped(hidden, 2.0))
     assert found is not None and not found.detected
-    late = Frame(blank, scene.frame.depth, 90.0, scene.frame.intrinsics, scene.frame.camera_pose, 3)
-    assert mouth.estimate(late) is None, "an old box does not stand in for ever"
+    assert mouth.estimate(_restamped(hidden, 200.0)) is None, "a face seen long ago finds nothing"
+
+
+def _restamped(frame: Frame, stamp: float) -> Frame:
+    return Frame(frame.rgb, frame.depth, stamp, frame.intrinsics, frame.camera_pose, frame.sequence + 1)
 
 
 def _table_frame(cup_xy: tuple[float, float] | None) -> Frame:
@@ -88,3 +92,52 @@ def test_the_cup_is_found_by_colour_and_its_rim_centre_from_depth() -> None:
     assert find_cup(_table_frame(None)) is None, "no cup in view: nothing found"
     with pytest.raises(BadInput):
         find_cup(Frame(frame.rgb, None, 1.0, frame.intrinsics, frame.camera_pose, 2))
+
+
+def _arm_over(scene_frame: Frame, box: tuple[int, int, int, int], nearer_m: float) -> Frame:
+    """The robot's forearm across the image-left and top of the face (as the scene camera sees it on the
+    way to the lips, sim seed 3): grey in colour, ``nearer_m`` in front of the face in depth."""
+    assert scene_frame.depth is not None
+    x, y, w, h = box
+    rgb, depth = scene_frame.rgb.copy(), scene_frame.depth.copy()
+    arm = np.zeros(depth.shape, np.uint8)
+    corners = np.array([[x - w, y - h], [x + int(0.55 * w), y - h], [x + int(0.45 * w), y + int(0.7 * h)]])
+    cv2.fillPoly(arm, [np.vstack([corners, [[x - w, y + int(0.7 * h)]]]).astype(np.int32)], 255)
+    rgb[arm > 0] = (200, 200, 205)
+    depth[arm > 0] = depth[arm > 0] - nearer_m
+    return Frame(rgb, depth, scene_frame.stamp, scene_frame.intrinsics, scene_frame.camera_pose, 5)
+
+
+def test_a_face_the_arm_half_hides_is_found_again_where_it_moved_not_where_it_was() -> None:
+    """The face_lost of sim seeds 3 and 4: the forearm hides an eye, the detector loses the face, and
+    the head has drifted since. The face is found again from its still-visible patches, so the mouth
+    follows the head; the old box would put it where the face had been."""
+    mouth = OccludedMouth()
+    calibration = face_scene([Head((0.0, 0.0, 0.6))], depth_noise_std=0.001)
+    mouth.calibrate(calibration.frame)
+    old = calibration.heads[0].face_box
+    cup = Occluder(radius=0.03, in_front=0.04, colour=(200, 40, 160))
+    moved = face_scene([Head((0.025, 0.01, 0.6), occluder=cup)], depth_noise_std=0.001, stamp=3.0)
+    truth = moved.heads[0]
+    box = truth.face_box
+    frame = _arm_over(moved.frame, (box.x, box.y, box.width, box.height), nearer_m=0.12)
+    assert not detect_faces(frame.rgb), "the arm hides enough of the face that the detector loses it"
+    estimate = mouth.estimate(frame)
+    assert estimate is not None and not estimate.detected
+    assert abs(estimate.face.x - box.x) <= 3 and abs(estimate.face.y - box.y) <= 3, "the box followed"
+    error = float(np.linalg.norm(estimate.position - truth.mouth_in_base))
+    stale = float(np.linalg.norm(calibration.heads[0].mouth_in_base - truth.mouth_in_base))
+    # (the synthetic head is curved: a one-sided triple's u moves a little as the head moves across)
+    assert error < 0.015 and error < stale / 2, f"mouth {100 * error:.1f} cm off (old box: {100 * stale:.1f})"
+    assert abs(estimate.face.x - old.x) > 10
+
+
+def test_a_face_hidden_whole_is_not_found_again_from_an_old_box() -> None:
+    mouth = OccludedMouth()
+    calibration = face_scene([Head((0.0, 0.0, 0.6))])
+    mouth.calibrate(calibration.frame)
+    box = calibration.heads[0].face_box
+    hidden = calibration.frame.rgb.copy()
+    hidden[box.y - 20 : box.y + box.height + 20, box.x - 20 : box.x + box.width + 20] = (200, 200, 205)
+    frame = Frame(hidden, calibration.frame.depth, 1.0, calibration.frame.intrinsics, np.eye(4), 2)
+    assert mouth.estimate(frame) is None, "no visible patch: no face, no estimate (the approach holds)"

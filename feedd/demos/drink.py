@@ -3,9 +3,12 @@
 The demo is the person: it says drink, then go whenever the robot waits for one; at the lips it says go
 (one tilt step each) until it feels the drink come (the sim's millilitres at the lips grow: the
 person's own sensation, not the robot's), holds a moment, and says less to tilt the cup back; at the
-maximum tilt with nothing coming it says less too. The runs drink from the same cup, one after the
-other (``Cup.refill`` exists for an experimenter's refill, but is not used: calling it through the
-engine between runs failed once, see the report). Each run's time is sim time.
+maximum tilt with nothing coming it says less too.
+
+Each run starts from a reset: a fresh sim world (the cup full on its stand, the arm at home) seeded
+S + i for run i, so ``--runs 13 --seed 20`` is the drinks of seeds 20..32, and any one of them is
+reproduced alone by ``--runs 1 --seed 20+i``. A run that faults or gets stuck does not stop the others.
+Each run's ``duration_s`` is sim time, from the drink command to the arm back home.
 
 Summary (the JSON keys are a contract): ``runs``, ``succeeded``, ``per_run`` (each ``sips``, ``ml``,
 ``spilled_ml``, ``duration_s``), and more.
@@ -113,12 +116,14 @@ async def _one_drink(daemon: Any, sub: Any, run_index: int) -> dict[str, Any]:
                         clock.now() + FEEL_S + settings.drink_tilt_step_deg / config_tilt_speed(daemon)
                     )
     truth = _cup_truth(daemon)
+    drunk_ml = round(sum(float(s.get("ml", 0.0)) for s in sips), 1)
     return {
         "sips": len(sips),
-        "ml": round(sum(float(s.get("ml", 0.0)) for s in sips), 1),
+        "ml": drunk_ml,
         "spilled_ml": round(sum(float(s.get("spilled_ml", 0.0)) for s in sips), 1),
         "duration_s": round(clock.now() - start, 1),
-        "ok": stopped is None and bool(sips) and truth is not None and truth.on_table,
+        # a drink succeeded when the person drank (some ml reached the mouth) and the cup is back
+        "ok": stopped is None and drunk_ml > 0.0 and truth is not None and truth.on_table,
         "cup_on_table": None if truth is None else bool(truth.on_table),
         "tilt_deg": [s.get("tilt_deg") for s in sips],
         "faults": [f.get("code") for f in faults],
@@ -127,23 +132,43 @@ async def _one_drink(daemon: Any, sub: Any, run_index: int) -> dict[str, Any]:
     }
 
 
-async def run(config: Config, args: argparse.Namespace) -> dict[str, Any]:
+def seeded(config: Config, seed: int) -> Config:
+    """``config`` with the sim world seeded ``seed``."""
+    return config.model_copy(update={"driver": config.driver.model_copy(update={"seed": seed})})
+
+
+async def _one_run(config: Config, run_index: int) -> dict[str, Any]:
+    """One drink in a fresh daemon and sim world (the reset between runs)."""
     from feedd.daemon import Daemon
 
-    runs = max(1, int(getattr(args, "runs", 1) or 1))
     daemon = Daemon(config)
     wall0 = time.perf_counter()
     await daemon.start()
     sub = daemon.bus.subscribe(maxsize=100_000)
-    per_run: list[dict[str, Any]] = []
     try:
-        for index in range(runs):
-            per_run.append(await asyncio.wait_for(_one_drink(daemon, sub, index + 1), WALL_TIMEOUT_S))
-            if per_run[-1]["stopped"]:
-                break  # faulted or stuck: the runs after it are not attempted (counted as failed)
+        try:
+            result = await asyncio.wait_for(_one_drink(daemon, sub, run_index), WALL_TIMEOUT_S)
+        except TimeoutError:
+            result = {
+                "sips": 0,
+                "ml": 0.0,
+                "spilled_ml": 0.0,
+                "duration_s": 0.0,
+                "ok": False,
+                "stopped": f"no end in {WALL_TIMEOUT_S:.0f} s of wall time",
+            }
     finally:
         sub.close()
         await daemon.stop()
+    result["seed"] = config.driver.seed
+    result["wall_s"] = round(time.perf_counter() - wall0, 1)
+    return result
+
+
+async def run(config: Config, args: argparse.Namespace) -> dict[str, Any]:
+    runs = max(1, int(getattr(args, "runs", 1) or 1))
+    wall0 = time.perf_counter()
+    per_run = [await _one_run(seeded(config, config.driver.seed + i), i + 1) for i in range(runs)]
     durations = [r["duration_s"] for r in per_run if r["ok"]]
     return {
         "flow": "drink",
@@ -155,6 +180,7 @@ async def run(config: Config, args: argparse.Namespace) -> dict[str, Any]:
         "tilt_step_deg": config.meal.drink_tilt_step_deg,
         "tilt_max_deg": config.meal.drink_tilt_max_deg,
         "seed": config.driver.seed,
+        "seeds": [r["seed"] for r in per_run],
         "wall_s": round(time.perf_counter() - wall0, 1),
     }
 
@@ -163,7 +189,8 @@ def print_summary(summary: dict[str, Any]) -> None:
     print(f"drinks: {summary['succeeded']} of {summary['runs']} succeeded ({summary['autonomy']} autonomy)")
     for i, r in enumerate(summary["per_run"], 1):
         print(
-            f"  run {i}: {r['sips']} sip(s), {r['ml']} ml drunk, {r['spilled_ml']} ml spilled, "
+            f"  run {i} (seed {r['seed']}): {r['sips']} sip(s), {r['ml']} ml drunk, "
+            f"{r['spilled_ml']} ml spilled, "
             f"{r['duration_s']} s of sim time, tilts {r.get('tilt_deg')}"
             + (f", refused: {r['refused']}" if r.get("refused") else "")
             + (f", stopped: {r['stopped']}" if r.get("stopped") else "")

@@ -20,7 +20,10 @@ Perception: the cup from the workspace camera's colour classifier (feedd/vision/
 no cup in view is refused (a refused COMMAND event with code ``no_cup``; nothing moved). The mouth from
 the forehead/cheek plane shifted by the person's offset u (feedd/vision/occluded_mouth.py), u
 calibrated from one frame while the cup is still far from the face; every motion toward the face holds
-without a fresh estimate and gives up (returning) after ``safety.face_lost_retreat_s``.
+without a fresh estimate and gives up (returning) after ``safety.face_lost_retreat_s``. A sip's first
+tilt needs a fresh estimate too (the same hold, then the cup goes back); its later steps, which turn
+the cup about the rim and hide the whole face behind the hand, need the mouth seen within
+``TILT_MOUTH_MAX_AGE_S``.
 
 Results: a ``Sip`` per sip (with the simulator's millilitres drunk and spilled, evaluation only).
 """
@@ -80,7 +83,11 @@ READY_DISTANCE_M = 0.30  # from the taught delivery point: farther than the stan
 GRASP_HEADING_OFFSET_DEG = -30.0
 SETTLE_AFTER_SIP_S = 1.0  # what is still running over the rim when the cup is upright again
 TILT_EPS_DEG = 0.5
-TILT_MOUTH_MAX_AGE_S = 15.0  # s: a tilt step needs the mouth seen this recently (see _tilt)
+# s: a later tilt step of a sip needs the mouth seen this recently (the first needs a fresh one; see
+# _tilt). Tilted past 30-40 degrees the hand hides the whole face from the scene camera (sim, seed 4:
+# one estimate in the 73 frames from the fourth 10-degree step to the end of the sip), and a sip of
+# such steps, each asked for by a go, takes 20-30 s before the drink comes (it pours from ~65 degrees).
+TILT_MOUTH_MAX_AGE_S = 45.0
 
 
 class DrinkState(StrEnum):
@@ -628,21 +635,26 @@ class DrinkFlow(Flow):
             )
         sip = run.sip
         async with self._tracking():
-            # The tilt turns the cup about the rim at the lips: it does not move toward the face, and
-            # the cup and the hand hide more of the face as it tilts. It needs the mouth seen within
-            # TILT_MOUTH_MAX_AGE_S (a sip's length), not within mouth_max_age_s.
-            recent = self.sensing.mouth(ctx.now(), TILT_MOUTH_MAX_AGE_S)
+            # The tilt turns the cup about the rim at the lips: the rim does not move toward the face,
+            # and the cup and the hand hide more of the face as it tilts. The sip's first step, from
+            # upright, needs a fresh mouth (a hold while the face is looked for again, then the cup
+            # goes back); each later one the mouth seen within TILT_MOUTH_MAX_AGE_S.
+            if self.tilt_deg <= TILT_EPS_DEG:
+                recent = await self._wait_for_mouth(ctx.config.safety.face_lost_retreat_s)
+            else:
+                recent = self.sensing.mouth(ctx.now(), TILT_MOUTH_MAX_AGE_S)
             if recent is None:
                 await self._face_lost("tilting the cup")
                 return
             pivot = self._rim_pose()[:3, 3]
             goal = TiltGoal(pivot, self._upright(), self.tilt_deg, target, ctx.config.drink.tilt_speed_dps)
-            result = await self._rim_move("tilt", goal)
+            step = await ctx.move(ctx.motion("tilt", goal, tool=ToolName.CUP_RIM))
         self.tilt_deg = tilt_of(self._rim_pose()[:3, :3])
         sip.tilts += 1
         sip.max_tilt = max(sip.max_tilt, self.tilt_deg)
-        if result is not MotionResult.REACHED:
-            raise SafetyFault(f"tilt: {result.value if result else 'no result'}")
+        if step.result is not MotionResult.REACHED:
+            result = step.result.value if step.result else "no result"
+            raise SafetyFault(f"tilt: {result} {step.detail}".strip())
         await ctx.fire("tilted")
 
     async def _upright_again(self) -> None:
