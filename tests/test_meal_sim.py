@@ -146,6 +146,9 @@ async def test_cancel_at_every_phase_of_a_real_bite_ends_retreated_and_idle(daem
     assert meals
 
 
+# Up to five bites to reach each of the seven phases in real sim meals: 264 s in a fresh-clone CI
+# before, over 300 s once (the pytest-timeout default) with the second bowl's peas in the world.
+@pytest.mark.timeout(600)
 async def test_estop_at_every_phase_halts_within_a_tick_and_latches_until_reset(daemon: Daemon) -> None:
     c = daemon.controller
     tick = 1.0 / c.config.control.tick_hz
