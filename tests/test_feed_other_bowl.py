@@ -30,6 +30,7 @@ from feedd.motion.scoop import load_scoop_demo
 from feedd.runtime.context import FlowContext
 from feedd.runtime.machine import Core
 from feedd.scene.resolve import food_refusal
+from tests.test_meal_sim import sim_config
 
 ACROSS = (-1.0, 0.0, 0.0)
 
@@ -187,16 +188,14 @@ def test_bowls_config_is_checked() -> None:
 
 
 def _sim_config(data_dir: Path) -> Config:
-    data = load_config(environ={}).model_dump(mode="json")
-    data["driver"].update(realtime=False, seed=3)
-    data["driver"]["settings"].update({"head_motion": "still", "grain_count": 60})
-    data["meal"].update({"max_rescoops": 1, "bite_timeout_s": 8.0})
-    data["store"]["data_dir"] = str(data_dir)
-    data["inputs"]["udp"]["enabled"] = False
     # The watchdog has its own tests; in lockstep the physics waits for the loop anyway, and on a loaded
     # 2-core machine a render can hold the loop past half a second.
-    data["control"]["watchdog_s"] = 1.0
-    return parse_config(data)
+    return sim_config(
+        data_dir,
+        settings={"head_motion": "still", "grain_count": 60},
+        meal={"max_rescoops": 1, "bite_timeout_s": 8.0},
+        watchdog_s=1.0,
+    )
 
 
 @pytest.fixture

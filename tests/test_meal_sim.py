@@ -35,17 +35,24 @@ FAST_SIM = {"head_motion": "drift"}
 TICKS = 60 * 400  # a safety net of 400 s of sim time per wait, not a timing assertion
 
 
-def fast_config(data_dir: Path, **meal: Any) -> Config:
+def sim_config(
+    data_dir: Path, *, settings: dict[str, Any], meal: dict[str, Any], watchdog_s: float
+) -> Config:
+    """The default config on the lockstep sim at seed 3, its log in ``data_dir``, UDP off."""
     data = load_config(environ={}).model_dump(mode="json")
     data["driver"].update(realtime=False, seed=3)
-    data["driver"]["settings"].update(FAST_SIM)
-    data["meal"].update({**FAST_MEAL, **meal})
+    data["driver"]["settings"].update(settings)
+    data["meal"].update(meal)
     data["store"]["data_dir"] = str(data_dir)
     data["inputs"]["udp"]["enabled"] = False
+    data["control"]["watchdog_s"] = watchdog_s
+    return parse_config(data)
+
+
+def fast_config(data_dir: Path, **meal: Any) -> Config:
     # The watchdog has its own tests (test_safety_watchdog.py); on a loaded CI machine the 0.1 s default
     # can trip in lockstep, where the physics waits for the loop anyway.
-    data["control"]["watchdog_s"] = 0.5
-    return parse_config(data)
+    return sim_config(data_dir, settings=FAST_SIM, meal={**FAST_MEAL, **meal}, watchdog_s=0.5)
 
 
 @pytest.fixture
