@@ -115,7 +115,8 @@ async def sim_samples(food: str, count: int, scoops: int, seed: int) -> list[tup
     from bench.fit_spoon import check_poses
     from feedd.config import load_config
     from feedd.drivers.protocol import DriverOptions
-    from sim.cameras import CameraSpec, render
+    from sim import operations
+    from sim.cameras import CameraSpec
     from sim.driver import create_driver
     from sim.scoop_demo import load_demo, move_to_pose, replay_demo
     from sim.spoon_dataset import (
@@ -142,12 +143,7 @@ async def sim_samples(food: str, count: int, scoops: int, seed: int) -> list[tup
         await driver.arm.enable()
 
         async def shot(kind: str) -> None:
-            frame, grams = await engine.run(
-                lambda w: (
-                    render(w.client, spec, w.arm.spoon_camera_pose(), 0.0, 0),
-                    w.food.grams_on_spoon(w.arm.tool_pose()),
-                )
-            )
+            frame, grams = await engine.run(operations.render_spoon_camera, spec)
             out.append((kind, float(grams), frame))
             print(f"  {len(out):3d} {kind}: {grams:.2f} g", flush=True)
 
@@ -156,12 +152,12 @@ async def sim_samples(food: str, count: int, scoops: int, seed: int) -> list[tup
         await shot("empty")
         for _ in range(count):
             grains = int(rng.integers(1, collector.max_grains + 1))
-            loan = await engine.run(partial(lift_onto_spoon, count=grains, rng=rng))
+            loan = await engine.run(lift_onto_spoon, grains, int(rng.integers(2**32)))
             await hold(driver, 0.4)
             try:
                 await shot("placed")
             finally:
-                await engine.run(partial(put_back, loan=loan))
+                await engine.run(put_back, loan)
         demo = load_demo()
         for _ in range(scoops):
             await replay_demo(driver, demo, scoop_point(poses, rng), slowdown=5.0)

@@ -19,9 +19,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from feedd.drivers.protocol import DriverOptions
+from sim import operations
 from sim.driver import create_driver, sim_handle
 from sim.record_scoop_demo import bowl_scoop_point
-from sim.scene import StepCost
 from sim.scoop_demo import load_demo, replay_demo
 
 TICK = 0.02  # s, a 50 Hz control ticker
@@ -46,8 +46,7 @@ async def main() -> None:
     driver = await create_driver(DriverOptions(seed=0))
     engine = sim_handle(driver).engine
     await driver.arm.enable()
-    cost = StepCost()
-    await engine.run(lambda sim: setattr(sim, "cost", cost))
+    await engine.run(operations.start_cost)
 
     # Idle: arm at home, grains resting, cameras at their default rates.
     seconds = 5.0
@@ -55,8 +54,8 @@ async def main() -> None:
     for _ in range(round(seconds / TICK)):
         await driver.clock.advance(TICK)
     idle_wall = time.perf_counter() - started
-    idle_physics, idle_renders = list(cost.physics), {k: list(v) for k, v in cost.renders.items()}
-    cost.clear()
+    idle = await engine.run(operations.take_cost)
+    idle_physics, idle_renders = idle.physics, idle.renders
 
     # Scooping: the recorded demo at 1/5 speed (the grains are awake while the spoon is in them).
     stop, gaps = asyncio.Event(), list[float]()
@@ -67,6 +66,7 @@ async def main() -> None:
     scoop_wall, scoop_sim = time.perf_counter() - started, driver.clock.now() - sim_before
     stop.set()
     await watcher
+    cost = await engine.run(operations.take_cost)
     grams = driver.truth.grams_on_spoon() if driver.truth is not None else float("nan")
     await driver.close()
 

@@ -1,9 +1,10 @@
-"""The simulated Panda: its joint control in the physics thread, and the Arm the controller sees.
+"""The simulated Panda: its joint control in the physics process, and the Arm the controller sees.
 
-``ArmSlots`` is the only thing the two sides share: the controller writes a joint target and a
-gripper command and reads the latest joint and gripper state; the physics thread does the opposite,
-each substep. ``halt`` needs no lock (two attribute writes) so it is safe from any thread. The grasp
-model (what closing the fingers on a body does) is sim/tools.py's ``Grasp``.
+``ArmSlots`` is what the two sides exchange: the controller writes a joint target and a gripper
+command and reads the latest joint and gripper state; the physics process does the opposite, each
+substep, on its own copy that sim/engine.py synchronises once per ``advance``. ``halt`` needs no lock
+(attribute writes and the shared halt flag) so it is safe from any thread. The grasp model (what
+closing the fingers on a body does) is sim/tools.py's ``Grasp``.
 
 ``CommandWatchdog`` is the driver's own guard against a silent controller: a thread of its own that
 halts the arm when no command or heartbeat came for the timeout, in wall time (see the protocol).
@@ -17,7 +18,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Literal
+from typing import Literal, Protocol
 
 import numpy as np
 import pybullet as pb
@@ -65,39 +66,58 @@ MAX_WIDTH = 2 * FINGER_MAX_OPENING
 
 @dataclass
 class GripperCommand:
-    """A grasp or release from the controller, resolved by the physics thread when the fingers stop."""
+    """A grasp or release from the controller, resolved by the physics process when the fingers stop:
+    ``done`` is called once, in the thread that steps the world, with the result."""
 
     kind: Literal["grasp", "release"]
     width: float
     force: float
-    loop: asyncio.AbstractEventLoop
-    future: asyncio.Future[GripperState]
+    done: Callable[[GripperState], None]
+
+
+class HaltSignal(Protocol):
+    """A flag in memory shared with the physics process (``multiprocessing.RawValue``): the one part
+    of a halt that reaches the world while it is stepping, checked every physics substep."""
+
+    value: int
 
 
 class ArmSlots:
-    """State shared between the controller's thread and the physics thread."""
+    """The arm's commands and state. The daemon's copy is shared by its threads (the loop, the
+    watchdog, the engine's I/O thread); the physics process keeps its own copy, synchronised once per
+    ``advance`` (sim/engine.py), and both see the shared ``halt_signal`` at once."""
 
-    def __init__(self, start: FloatArray) -> None:
+    def __init__(self, start: FloatArray, halt_signal: HaltSignal | None = None) -> None:
         self.lock = threading.Lock()
         self.target = np.array(start, dtype=float)
-        self.setpoint = np.array(start, dtype=float)  # published by the physics thread
+        self.setpoint = np.array(start, dtype=float)  # published by the physics process
         self.state = JointState(np.array(start, dtype=float), np.zeros(len(start)), 0.0)
         # An arm that was never enabled refuses commands, like one that was halted.
         self.halted = True
         self.hold_pending = False
-        self.gripper_command: GripperCommand | None = None  # the next one, for the physics thread
-        self.gripper = GripperState(GripResult.EMPTY, MAX_WIDTH)  # published by the physics thread
+        self.gripper_command: GripperCommand | None = None  # the next one, for the physics process
+        self.gripper = GripperState(GripResult.EMPTY, MAX_WIDTH)  # published by the physics process
         # Fault injection (sim/faults.py): the link to the arm is gone; every call raises this.
         self.disconnected: str | None = None
+        self.halt_signal = halt_signal
 
     def halt(self) -> None:
         self.halted = True
         self.hold_pending = True
+        if self.halt_signal is not None:
+            self.halt_signal.value = 1
 
     def enable(self) -> None:
         with self.lock:
             self.target = self.setpoint.copy()
             self.halted = False
+            if self.halt_signal is not None:
+                self.halt_signal.value = 0
+
+    def take_halt_signal(self) -> None:
+        """Physics side, every substep: a halt raised in the daemon while the world steps takes effect now."""
+        if self.halt_signal is not None and self.halt_signal.value and not self.halted:
+            self.halt()
 
 
 class CommandWatchdog:
@@ -107,13 +127,12 @@ class CommandWatchdog:
     blocking call is caught while it is frozen), and every feed checks the gap since the previous one
     (a daemon that was stopped together with this thread, SIGSTOP, is caught by its first command).
 
-    With ``exclude_busy`` (the sim in the daemon's process, lockstep or real time) the physics moves
-    only inside the daemon's own ``advance``, so the wall time while a job is queued or running is the
-    daemon waiting on the sim, not the daemon being silent: it is not counted (the time the loop then
-    takes to wake to the result is). PyBullet holds the GIL while it steps and renders, so counting
-    that time tripped a 0.1 s watchdog in real-time meals on a loaded 2-core machine although the
-    arm could not move without the loop. A sim in its own process, stepping on its own, counts all
-    wall time (``exclude_busy=False``).
+    With ``exclude_busy`` (this sim, lockstep or real time) the physics moves only inside the
+    daemon's own ``advance``, so the wall time while a request is queued or running is the daemon
+    waiting on the sim, not the daemon being silent: it is not counted (the time the loop then takes to
+    wake to the result is). A slow advance (a scoop through 550 grains on a loaded machine) would
+    otherwise trip it although the arm cannot move without the loop. A driver whose arm moves on its
+    own between commands (hardware) counts all wall time (``exclude_busy=False``).
     """
 
     POLL_S = 0.005
@@ -287,7 +306,7 @@ class ArmBody:
         if result is not GripResult.FAILED:
             self._publish_gripper(state)
         if command is not None:
-            command.loop.call_soon_threadsafe(_resolve, command.future, state)
+            command.done(state)
 
     def _start(self, command: GripperCommand) -> None:
         if self._command is not None:
@@ -351,6 +370,7 @@ class ArmBody:
 
     def pre_step(self, dt: float) -> None:
         slots = self.slots
+        slots.take_halt_signal()
         with slots.lock:
             if slots.hold_pending:
                 slots.hold_pending = False
@@ -497,13 +517,15 @@ class SimArm:
             return replace(self._slots.gripper, result=GripResult.FAILED, stamp=self._now())
         loop = asyncio.get_running_loop()
         future: asyncio.Future[GripperState] = loop.create_future()
+
+        def done(state: GripperState) -> None:
+            loop.call_soon_threadsafe(_resolve, future, state)
+
         with self._slots.lock:
             superseded = self._slots.gripper_command
-            self._slots.gripper_command = GripperCommand(kind, width, force, loop, future)
-        if superseded is not None:  # never reached the physics thread
-            superseded.loop.call_soon_threadsafe(
-                _resolve, superseded.future, replace(self._slots.gripper, result=GripResult.FAILED)
-            )
+            self._slots.gripper_command = GripperCommand(kind, width, force, done)
+        if superseded is not None:  # never reached the physics process
+            superseded.done(replace(self._slots.gripper, result=GripResult.FAILED))
         return await future
 
     def set_watchdog(self, timeout_s: float | None) -> None:

@@ -40,6 +40,22 @@ def _asset_folder() -> Path:
     return _folder
 
 
+def prepare_assets() -> Path:
+    """Write every generated asset and return their folder. The daemon does it once and hands the
+    folder to each physics process (``use_asset_folder``): a process writing its own would leave a
+    folder behind at every world (it ends without running atexit) and import skimage each time."""
+    robot_urdf()
+    face_texture()
+    return _asset_folder()
+
+
+def use_asset_folder(folder: Path) -> None:
+    """In a physics process: read the assets the daemon prepared (``prepare_assets``)."""
+    global _folder
+    with _lock:
+        _folder = folder
+
+
 def _vec(values: tuple[float, ...] | list[float]) -> str:
     return " ".join(f"{v:.6f}" for v in values)
 
@@ -106,11 +122,12 @@ _METRES_PER_PIXEL = 0.00158
 
 
 def face_texture() -> FaceTexture:
-    from skimage import data  # imported here: skimage is slow to import and only the person needs it
-
     with _lock:
         path = _asset_folder() / "face.png"
         if not path.exists():
+            # Imported only to make the file: skimage takes a second to import, in every world's process.
+            from skimage import data
+
             photo = np.asarray(data.astronaut())
             crop = photo[_FACE_ROWS[0] : _FACE_ROWS[1], _FACE_COLUMNS[0] : _FACE_COLUMNS[1]]
             cv2.imwrite(str(path), cv2.cvtColor(np.ascontiguousarray(crop), cv2.COLOR_RGB2BGR))

@@ -1,6 +1,6 @@
 """Simulated cameras: TinyRenderer images with OpenCV-convention poses and pinhole intrinsics.
 
-The physics thread renders a camera when it is due and puts the frame into the camera's slot; the
+The physics process renders a camera when it is due and puts the frame into the camera's slot; the
 controller's ``Camera`` reads the newest frame from there without waiting.
 """
 
@@ -95,7 +95,8 @@ def render(client: int, spec: CameraSpec, camera_pose: FloatArray, stamp: float,
 
 
 class CameraSlot:
-    """Rate and newest frame of one camera, shared by the controller and the physics thread."""
+    """Rate and newest frame of one camera: the daemon's copy (which its Camera reads) or the physics
+    process's (which it renders into)."""
 
     def __init__(self, spec: CameraSpec, rate_hz: float) -> None:
         self.spec = spec

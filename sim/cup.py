@@ -215,6 +215,17 @@ _settled: dict[int, FloatArray] = {}
 _settled_lock = threading.Lock()
 
 
+def settled_drink_cache() -> dict[int, FloatArray]:
+    """The drinks settled so far (see sim.food.settled_cache)."""
+    with _settled_lock:
+        return dict(_settled)
+
+
+def warm_settled_drink_cache(drinks: dict[int, FloatArray]) -> None:
+    with _settled_lock:
+        _settled.update(drinks)
+
+
 def settled_drink(count: int, settle_time: float = 2.0) -> FloatArray:
     """Particle centres (cup frame) of ``count`` ml poured and settled in a standing cup (cached)."""
     with _settled_lock:

@@ -1,11 +1,16 @@
 """The PyBullet driver factory, registered as ``feedd.drivers: pybullet = sim.driver:create_driver``.
 
-``create_driver`` validates ``options.settings`` strictly, starts the physics thread and returns a
+``create_driver`` validates ``options.settings`` strictly, starts the physics process and returns a
 Driver whose arm, cameras, clock and ground truth read and write the engine's slots.
-``driver.close()`` stops the thread; ``driver.info`` names the food, the tools and the spoon holder;
+``driver.close()`` stops the process; ``driver.info`` names the food, the tools and the spoon holder;
 ``driver.sim`` is a SimHandle: ``.engine`` the SimEngine, for tests and evaluation scripts that need
-to reach into the world (``await engine.run(lambda world: ...)``), ``.faults`` injects named faults
-(sim/faults.py). The arm's command watchdog runs in a thread of the engine, on wall time.
+to reach into the world with named operations (``await engine.run(operations.tool_pose)``, see
+sim/operations.py), ``.faults`` injects named faults (sim/faults.py). The arm's command watchdog runs
+in a thread of the daemon, on wall time.
+
+The world's process starts from a fork server (multiprocessing's "forkserver"): a script that creates
+this driver must keep its top-level code under ``if __name__ == "__main__":``, as multiprocessing
+requires; feedd's own commands, pytest and the benches do.
 """
 
 from __future__ import annotations

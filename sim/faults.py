@@ -1,6 +1,6 @@
 """Named fault injections of the sim driver, for tests and drills: ``driver.sim.faults``.
 
-Each fault acts where the real one would (a camera slot, the arm's link, the physics thread), so the
+Each fault acts where the real one would (a camera slot, the arm's link, the physics process), so the
 daemon meets it only through the driver protocol::
 
     faults = driver.sim.faults  # a sim.driver.SimHandle
@@ -22,7 +22,7 @@ from sim.cameras import CameraSlot
 FAULTS: Mapping[str, str] = {
     "camera_stopped": "the camera delivers no new frame (latest() keeps returning the last one)",
     "camera_frozen": "new stamps and sequence numbers, but always the pixels of one frame",
-    "render_stalled": "the next render of the camera blocks the physics thread for `seconds` of wall time",
+    "render_stalled": "a render blocks the physics process for `seconds` of wall time, at the next tick",
     "driver_disconnected": "the link to the arm is gone: every arm call raises DriverError; the arm brakes",
 }
 

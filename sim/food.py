@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pybullet as pb
+from numpy.typing import NDArray
 
 from feedd.drivers.protocol import FloatArray
 from sim import world
@@ -340,8 +341,21 @@ def drop_positions(
     return chosen[order[:count]] + np.asarray(bowl.centre)
 
 
-_settled: dict[tuple[str, int, int, world.BowlGeometry], FloatArray] = {}
+SettledKey = tuple[str, int, int, world.BowlGeometry]
+_settled: dict[SettledKey, FloatArray] = {}
 _settled_lock = threading.Lock()
+
+
+def settled_cache() -> dict[SettledKey, FloatArray]:
+    """The piles settled so far. The physics process hands them to the daemon, which gives them to
+    the next world's process: settling a pile takes seconds, a new process would redo it each time."""
+    with _settled_lock:
+        return dict(_settled)
+
+
+def warm_settled_cache(piles: dict[SettledKey, FloatArray]) -> None:
+    with _settled_lock:
+        _settled.update(piles)
 
 
 def settled_positions(
@@ -416,7 +430,8 @@ class Food:
     def grams_on_spoon(self, tool_pose: FloatArray) -> float:
         return len(self.on_spoon(tool_pose)) * self.grain_grams
 
-    def in_bowl(self, positions: FloatArray) -> FloatArray:
+    def in_bowl(self, positions: FloatArray) -> NDArray[np.bool_]:
+        """Which of the grains at ``positions`` lie inside the bowl."""
         offset = positions - np.asarray(self.bowl.centre)
         return (np.hypot(offset[:, 0], offset[:, 1]) < self.bowl.inner_radius) & (
             offset[:, 2] < self.bowl.rim_height + 0.01

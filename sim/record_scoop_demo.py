@@ -16,17 +16,15 @@ from pathlib import Path
 import numpy as np
 
 from feedd.drivers.protocol import DriverOptions, FloatArray
-from sim import world
+from sim import operations, world
 from sim.driver import create_driver, sim_handle
 from sim.engine import SimEngine
 from sim.ik import solve_pose
-from sim.scene import SimWorld
 from sim.scoop_demo import (
     DEMO_PATH,
     DEMO_RATE_HZ,
     KEYFRAMES,
     ScoopDemo,
-    food_surface_height,
     keyframe_pose,
     move_to_pose,
 )
@@ -37,11 +35,7 @@ CAMERAS_OFF = {"scene_camera": {"rate_hz": 0.0}, "spoon_camera": {"rate_hz": 0.0
 async def bowl_scoop_point(engine: SimEngine, xy: FloatArray | None = None) -> FloatArray:
     """The scoop point on the food surface above ``xy`` (default: the bowl's centre)."""
     where = world.BOWL_CENTRE[:2] if xy is None else np.asarray(xy, dtype=float)
-
-    def measure(sim: SimWorld) -> float:
-        return food_surface_height(sim.food.positions(), where, sim.food.profile.grain_radius)
-
-    height = await engine.run(measure)
+    height = await engine.run(operations.surface_height, where)
     return np.array([where[0], where[1], height])
 
 

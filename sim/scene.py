@@ -1,6 +1,6 @@
 """The simulated world: table, bowl and food, the arm with its spoon, the person, the cameras.
 
-A SimWorld lives in the physics thread (sim/engine.py) and is touched by nothing else. ``advance``
+A SimWorld lives in the physics process (sim/physics_process.py) and is touched by nothing else. ``advance``
 steps physics at 240 Hz up to the clock time, applying the latest joint target each substep,
 moving the head, rendering the cameras that are due and watching for the bite.
 """
@@ -179,9 +179,6 @@ class SimWorld:
         for name, schedule in self._schedules.items():
             if not schedule.due(now):
                 continue
-            stall = schedule.slot.take_stall()
-            if stall > 0:
-                time.sleep(stall)  # an injected render stall: the physics thread is stuck this long
             started = time.perf_counter()
             fixed = self._fixed_camera_poses.get(name)
             pose = fixed if fixed is not None else self.arm.spoon_camera_pose()

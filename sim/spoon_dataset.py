@@ -29,6 +29,7 @@ import pybullet as pb
 from numpy.typing import NDArray
 
 from feedd.drivers.protocol import Driver, DriverError, FloatArray, Frame
+from sim import operations
 from sim.engine import SimEngine
 from sim.ik import solve_pose
 from sim.scene import SUBSTEP, SimWorld
@@ -192,8 +193,10 @@ def choose_spots(spots: FloatArray, count: int, rng: np.random.Generator) -> Flo
     return spots[np.argsort(cost)[:count]]
 
 
-def lift_onto_spoon(world: SimWorld, count: int, rng: np.random.Generator) -> GrainLoan:
-    """Move the ``count`` highest grains in the bowl into the spoon's bowl (engine thread)."""
+def lift_onto_spoon(world: SimWorld, count: int, seed: int) -> GrainLoan:
+    """Move the ``count`` highest grains in the bowl into the spoon's bowl, heaped as ``seed`` draws
+    (a named operation: it runs in the physics process)."""
+    rng = np.random.default_rng(seed)
     food = world.food
     positions = food.positions()
     in_bowl = np.flatnonzero(food.in_bowl(positions))
@@ -215,7 +218,7 @@ def lift_onto_spoon(world: SimWorld, count: int, rng: np.random.Generator) -> Gr
 
 
 def put_back(world: SimWorld, loan: GrainLoan) -> None:
-    """Return lent grains to where they lay in the pile, asleep (engine thread). The pile slept while
+    """Return lent grains to where they lay in the pile, asleep (a named operation). The pile slept while
     they were away, so their places are still free."""
     for grain, position, orientation in zip(loan.grains, loan.positions, loan.orientations, strict=True):
         if grain not in world.food.grains:
@@ -265,7 +268,7 @@ class SpoonCollector:
         if truth is None:
             raise DriverError("the sim driver has no ground truth")
         grams = truth.grams_on_spoon()
-        grain_grams = await self.engine.run(lambda world: world.food.grain_grams)
+        grain_grams = await self.engine.run(operations.grain_grams)
         return grams, round(grams / grain_grams)
 
     async def _take(self, kind: SampleKind, where: Where) -> SpoonSample:
@@ -302,13 +305,12 @@ class SpoonCollector:
     async def placed(self, count: int, where: Where = "above_bowl") -> SpoonSample:
         await self._near(where)
         await self._nudge(self._check_pose(where), 0.2)
-        rng = self.rng
-        loan = await self.engine.run(lambda world: lift_onto_spoon(world, count, rng))
+        loan = await self.engine.run(lift_onto_spoon, count, int(self.rng.integers(2**32)))
         await hold(self.driver, self.plan.settle_s)
         try:
             return await self._take("placed", where)
         finally:
-            await self.engine.run(lambda world: put_back(world, loan))
+            await self.engine.run(put_back, loan)
 
     async def empty(self, where: Where) -> SpoonSample:
         await self._near(where)

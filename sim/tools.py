@@ -11,7 +11,7 @@ frame, sim/spoon.py) and given here in the Panda hand frame (z along the fingers
   touch), z up the cup's axis, x from the cup's axis toward that point. The cup's size is ``CUP_*``
   below: the one place the drink code and sim/cup.py take it from.
 
-The grasp model (``Grasp``, physics thread only): fingers that stop with both fingertips touching the
+The grasp model (``Grasp``, physics process only): fingers that stop with both fingertips touching the
 same movable body attach it to the hand with a fixed constraint; opening them detaches it. Tools
 registered with a keyed grasp (the spoon's grip tab) snap to their nominal grasp when caught within a
 few millimetres of it, as a tool changer's pins do; a released tool within reach of its dock (the

@@ -18,6 +18,8 @@ The camera faults start from "waiting for go to the face" set directly (no scoop
 from __future__ import annotations
 
 import asyncio
+import os
+import signal
 import time
 from collections.abc import AsyncIterator
 from pathlib import Path
@@ -162,6 +164,27 @@ async def test_a_disconnected_driver_faults_with_its_reason_and_halts(daemon: Da
     with pytest.raises(DriverError):
         faults(daemon).inject("driver_disconnected")
         daemon.driver.arm.joint_state()
+
+
+async def test_the_physics_process_dying_mid_meal_is_a_fault_that_says_so(daemon: Daemon) -> None:
+    c = daemon.controller
+    engine = sim_handle(daemon.driver).engine
+    assert (await submit(daemon, CommandKind.START_MEAL)).accepted
+    await c.timers.sleep(0.5)
+    assert c.moving and engine.pid is not None
+    os.kill(engine.pid, signal.SIGKILL)
+    deadline = time.monotonic() + 30
+    while c.state is not State.FAULT:
+        assert time.monotonic() < deadline, c.state
+        await asyncio.sleep(0.01)
+    assert "physics process died" in c.fault_message
+    assert daemon.driver.arm.halted
+    assert daemon.driver.arm.health().status is Health.FAULT
+    refused = await submit(daemon, CommandKind.RESET)
+    assert not refused.accepted and "physics process died" in refused.reason
+    assert (await submit(daemon, CommandKind.ESTOP)).accepted, "the e-stop is served without a sim"
+    daemon.store.flush()
+    assert any("physics process died" in f.message for f in daemon.store.list_faults())
 
 
 async def test_a_stalled_render_does_not_block_the_loop_and_the_estop_is_served(daemon: Daemon) -> None:

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import asyncio
+import os
+import signal
 import threading
 import time
 from collections.abc import AsyncIterator
 
 import numpy as np
-import pybullet as pb
 import pytest
 
 from feedd.drivers.protocol import (
@@ -21,7 +22,7 @@ from feedd.drivers.protocol import (
     ToolName,
 )
 from feedd.errors import ConfigError
-from sim import world
+from sim import operations, world
 from sim.cameras import CameraSchedule, CameraSlot, CameraSpec, metric_depth
 from sim.driver import create_driver, sim_handle
 from sim.engine import SimEngine
@@ -161,7 +162,11 @@ async def test_the_spoon_starts_in_the_fingers_and_the_gripper_moves_in_clock_ti
         assert 0.1 <= driver.clock.now() - started < 1.0
         closed = await asyncio.wait_for(arm.grasp(), timeout=60)  # the spoon fell: nothing to close on
         assert closed.result is GripResult.EMPTY and closed.width < 0.002
-        assert arm.gripper() == closed
+        # The state the gripper reports after the result: the same result, the fingers where they stopped
+        # (the result comes at the end of the tick it finished in; they may have settled by a hair since).
+        now = arm.gripper()
+        assert (now.result, now.holding) == (closed.result, closed.holding)
+        assert abs(now.width - closed.width) < 5e-4 and now.stamp >= closed.stamp
     finally:
         ticking.cancel()
 
@@ -176,15 +181,7 @@ async def test_scene_camera_geometry_projection_and_depth_agree() -> None:
         axis = (target - eye) / np.linalg.norm(target - eye)
         ball = eye + 0.3 * axis + np.array([0.0, 0.0, 0.04])
         radius = 0.01
-
-        def add_ball(sim: object) -> None:
-            client = sim.client  # type: ignore[attr-defined]
-            shape = pb.createVisualShape(
-                pb.GEOM_SPHERE, radius=radius, rgbaColor=[1, 0, 0, 1], physicsClientId=client
-            )
-            pb.createMultiBody(0, -1, shape, ball.tolist(), physicsClientId=client)
-
-        await _engine(driver).run(add_ball)
+        await _engine(driver).run(operations.add_ball, ball, radius)
         await driver.clock.advance(0.3)
         frame = camera.latest()
         assert frame is not None and frame.depth is not None and frame.stamp > 0
@@ -270,3 +267,29 @@ async def test_clock_rejects_bad_steps_and_a_closed_sim_is_disconnected(driver: 
     assert driver.arm.health().status == Health.DISCONNECTED
     with pytest.raises(DriverError):
         await driver.clock.advance(0.02)
+
+
+@pytest.mark.sim
+async def test_a_dead_physics_process_is_a_fault_and_the_arm_counts_as_halted(driver: Driver) -> None:
+    engine = _engine(driver)
+    await driver.arm.enable()
+    assert engine.pid is not None and not driver.arm.halted
+    os.kill(engine.pid, signal.SIGKILL)
+    with pytest.raises(DriverError, match="physics process died"):
+        for _ in range(50):
+            await driver.clock.advance(0.02)
+    assert driver.arm.halted
+    report = driver.arm.health()
+    assert report.status is Health.FAULT and "exit code -9" in report.detail
+    with pytest.raises(DriverError, match="cannot enable"):
+        await driver.arm.enable()
+    with pytest.raises(DriverError, match="physics process died"):
+        await engine.run(operations.tool_pose)
+
+
+@pytest.mark.sim
+async def test_a_closure_is_refused_as_a_named_operation(driver: Driver) -> None:
+    with pytest.raises(DriverError, match="named operation"):
+        await _engine(driver).run(lambda world: world.tool_pose())
+    pose = await _engine(driver).run(operations.tool_pose)
+    assert pose.shape == (4, 4)

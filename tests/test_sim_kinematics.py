@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from feedd.drivers.protocol import DriverOptions, KinematicModel
-from sim import world
+from sim import operations, world
 from sim.driver import create_driver, sim_handle
 from sim.ik import UnreachablePose, rotation_error, solve_pose
 from sim.kinematics import shared_kinematics
@@ -83,7 +83,7 @@ async def test_kinematic_model_agrees_with_the_world_arm_to_a_tenth_of_a_millime
             goal = np.clip(start + rng.uniform(-0.4, 0.4, 7), model.limits.lower, model.limits.upper)
             await move_joints(driver, goal, duration=0.8)
             measured = driver.arm.joint_state().positions
-            in_world = await engine.run(lambda sim: sim.tool_pose())
+            in_world = await engine.run(operations.tool_pose)
             predicted = model.tool_pose(measured)
             assert np.linalg.norm(in_world[:3, 3] - predicted[:3, 3]) < 1e-4
             assert np.linalg.norm(rotation_error(in_world[:3, :3], predicted[:3, :3])) < 1e-4

@@ -4,18 +4,16 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-import pybullet as pb
 import pytest
 from cv2 import data as cv2_data
 
 from feedd.drivers.protocol import Driver, DriverOptions
-from sim import world
+from sim import operations, world
 from sim.driver import create_driver, sim_handle
 from sim.ik import solve_pose
 from sim.person import BiteWatcher, head_motion
-from sim.scene import SimWorld
 from sim.scoop_demo import move_joints
-from sim.spoon import BOWL_REGION_LOWER, BOWL_REGION_UPPER
+from sim.spoon_dataset import lift_onto_spoon
 
 CAMERAS_OFF = {"scene_camera": {"rate_hz": 0}, "spoon_camera": {"rate_hz": 0}}
 
@@ -108,24 +106,6 @@ async def test_haar_finds_the_face_in_a_rendered_scene_frame_at_the_nominal_head
         await driver.close()
 
 
-def _put_grains_in_spoon(sim: SimWorld, count: int) -> int:
-    """Move ``count`` grains from the bowl onto the spoon's floor (a test shortcut for a scoop)."""
-    tool = sim.tool_pose()
-    radius = sim.food.profile.grain_radius
-    spacing = 2.2 * radius
-    lower, upper = BOWL_REGION_LOWER + radius + 0.003, BOWL_REGION_UPPER - radius - 0.003
-    spots = [
-        (x, y) for x in np.arange(lower[0], upper[0], spacing) for y in np.arange(lower[1], upper[1], spacing)
-    ]
-    moved = 0
-    for grain, (x, y) in zip(sim.food.grains, spots[:count], strict=False):
-        where = tool[:3, :3] @ np.array([x, y, radius + 0.0005]) + tool[:3, 3]
-        pb.resetBasePositionAndOrientation(grain, where.tolist(), [0, 0, 0, 1], physicsClientId=sim.client)
-        pb.resetBaseVelocity(grain, [0, 0, 0], [0, 0, 0], physicsClientId=sim.client)
-        moved += 1
-    return moved
-
-
 async def _move_tool(driver: Driver, position: np.ndarray, duration: float) -> None:
     pose = world.pose_matrix(position, world.LEVEL_QUATERNION)
     q = solve_pose(driver.arm.kinematics, pose, driver.arm.joint_state().positions)
@@ -142,13 +122,13 @@ async def test_the_bite_removes_the_grains_on_the_spoon_and_counts_them_as_eaten
         await driver.arm.enable()
         in_front = world.MOUTH_NOMINAL - np.array([0.12, 0.0, 0.0])
         await _move_tool(driver, in_front, 1.5)
-        moved = await engine.run(lambda sim: _put_grains_in_spoon(sim, 12))
-        assert moved == 12
+        moved = await engine.run(lift_onto_spoon, 12, 0)
+        assert len(moved.grains) == 12
         for _ in range(20):
             await driver.clock.advance(0.02)
         loaded = truth.grams_on_spoon()
         assert loaded > 0.5
-        grains_before = await engine.run(lambda sim: len(sim.food.grains))
+        grains_before = await engine.run(operations.grain_count)
         # Waiting in front of the face is no bite: out of reach.
         for _ in range(50):
             await driver.clock.advance(0.02)
@@ -159,8 +139,8 @@ async def test_the_bite_removes_the_grains_on_the_spoon_and_counts_them_as_eaten
         assert truth.grams_eaten() == pytest.approx(loaded)
         assert truth.grams_on_spoon() == 0.0
         assert truth.bites() == 1  # type: ignore[attr-defined]
-        grains_after = await engine.run(lambda sim: len(sim.food.grains))
-        grain_grams = await engine.run(lambda sim: sim.food.grain_grams)
+        grains_after = await engine.run(operations.grain_count)
+        grain_grams = await engine.run(operations.grain_grams)
         assert grains_before - grains_after == round(loaded / grain_grams)
     finally:
         await driver.close()

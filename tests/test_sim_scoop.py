@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from feedd.drivers.protocol import DriverOptions
-from sim import world
+from sim import operations, world
 from sim.driver import create_driver, sim_handle
 from sim.record_scoop_demo import CAMERAS_OFF, bowl_scoop_point
 from sim.scoop_demo import DEMO_FRAME, DEMO_PATH, KEYFRAMES, ScoopDemo, keyframe_pose, load_demo, replay_demo
@@ -60,15 +60,15 @@ async def test_replaying_the_demo_at_a_fifth_of_its_speed_scoops_a_few_grams_of_
         engine = sim_handle(driver).engine
         assert driver.truth is not None
         await driver.arm.enable()
-        bowl_before = await engine.run(lambda sim: sim.food.grams_in_bowl())
+        bowl_before = await engine.run(operations.grams_in_bowl)
         assert driver.truth.grams_on_spoon() == 0.0
         scoop_point = await bowl_scoop_point(engine)
         await replay_demo(driver, load_demo(), scoop_point, slowdown=5.0)
         grams = driver.truth.grams_on_spoon()
         assert grams >= 2.0, f"scooped only {grams:.2f} g"
-        bowl_after = await engine.run(lambda sim: sim.food.grams_in_bowl())
+        bowl_after = await engine.run(operations.grams_in_bowl)
         assert bowl_after <= bowl_before - grams + 1e-9, "what is on the spoon came out of the bowl"
-        tool = await engine.run(lambda sim: sim.tool_pose())
+        tool = await engine.run(operations.tool_pose)
         assert tool[2, 2] > np.cos(np.radians(3)), "the spoon comes out level"
         assert driver.truth.grams_eaten() == 0.0
     finally:

@@ -8,7 +8,6 @@ import math
 from collections.abc import AsyncIterator
 
 import numpy as np
-import pybullet as pb
 import pytest
 
 from feedd.config import load_config, parse_config
@@ -19,14 +18,12 @@ from feedd.flows.tools import holding, put_spoon_away, take_spoon
 from feedd.motion.tools import with_tool
 from feedd.runtime.context import FlowContext
 from feedd.runtime.runtime import Runtime
-from sim import world
+from sim import operations, world
 from sim.driver import create_driver, sim_handle
 from sim.ik import solve_pose_from
 from sim.objects import MEDICINE_JAR
-from sim.scene import SimWorld
 from sim.scoop_demo import move_joints
 from sim.spoon import SPOON_GRIP_WIDTH
-from sim.tools import body_pose
 
 pytestmark = pytest.mark.sim
 
@@ -76,36 +73,17 @@ async def _move_grasp_point(driver: Driver, position: np.ndarray, duration: floa
     await move_joints(driver, q, duration)
 
 
-def _link_index(sim: SimWorld, name: str) -> int:
-    for joint in range(pb.getNumJoints(sim.arm.body, physicsClientId=sim.client)):
-        if pb.getJointInfo(sim.arm.body, joint, physicsClientId=sim.client)[12].decode() == name:
-            return joint
-    raise KeyError(name)
-
-
 async def test_the_grasp_frame_is_between_the_fingertips_in_the_world(driver: Driver) -> None:
     engine = sim_handle(driver).engine
     q = driver.arm.joint_state().positions
     modelled = with_tool(driver.arm.kinematics, driver.info.tools[ToolName.GRASP]).tool_pose(q)
 
-    def fingertips(sim: SimWorld) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        boxes = [
-            np.array(pb.getAABB(sim.arm.body, f, physicsClientId=sim.client))
-            for f in sim.arm.layout.finger_links
-        ]
-        target = pb.getLinkState(
-            sim.arm.body, _link_index(sim, "panda_grasptarget"), physicsClientId=sim.client
-        )
-        centres = np.array([(box[0] + box[1]) / 2 for box in boxes])
-        lowest = min(box[0][2] for box in boxes)
-        return centres.mean(axis=0), np.array([lowest]), np.array(target[4])
-
-    midpoint, lowest, franka_target = await engine.run(fingertips)
+    midpoint, lowest, franka_target = await engine.run(operations.fingertips)
     # At home the hand points straight down: the fingers' boxes are mirror images about its axis.
     assert np.linalg.norm(modelled[:2, 3] - midpoint[:2]) < 1e-3
     # On Franka's own grasp target, 7 mm up from the fingertips, on the pads.
     assert np.linalg.norm(modelled[:3, 3] - franka_target) < 1e-4
-    assert 0.004 < modelled[2, 3] - lowest[0] < 0.012
+    assert 0.004 < modelled[2, 3] - lowest < 0.012
     assert modelled[2, 2] > 0.999, "the grasp frame's z is up with the hand pointing down"
 
 
@@ -117,11 +95,7 @@ async def test_a_table_object_is_grasped_lifted_and_put_back(driver: Driver) -> 
     assert nothing.result is GripResult.EMPTY and nothing.width < 0.002, "closing on nothing"
     await _gripper(driver, "release")
 
-    def jar(sim: SimWorld) -> np.ndarray:
-        body = next(t.body for t in sim.objects.truth() if t.name == MEDICINE_JAR.name)
-        return body_pose(sim.client, body)
-
-    start = await engine.run(jar)
+    start = await engine.run(operations.object_pose, MEDICINE_JAR.name)
     above = start[:3, 3].copy()
     above[2] = 0.16
     grip = above.copy()
@@ -133,7 +107,7 @@ async def test_a_table_object_is_grasped_lifted_and_put_back(driver: Driver) -> 
     assert abs(held.width - 2 * MEDICINE_JAR.parts[0].size[0]) < 0.003, held.width
 
     await _move_grasp_point(driver, above, 1.5)
-    lifted = await engine.run(jar)
+    lifted = await engine.run(operations.object_pose, MEDICINE_JAR.name)
     assert lifted[2, 3] - start[2, 3] > 0.10, "the jar came along"
     assert lifted[:3, 2] @ np.array([0.0, 0.0, 1.0]) > math.cos(math.radians(5)), "upright in the grasp"
 
@@ -141,7 +115,7 @@ async def test_a_table_object_is_grasped_lifted_and_put_back(driver: Driver) -> 
     let_go = await _gripper(driver, "release")
     assert let_go.result is GripResult.EMPTY and let_go.holding is None
     await _move_grasp_point(driver, above, 1.5)
-    back = await engine.run(jar)
+    back = await engine.run(operations.object_pose, MEDICINE_JAR.name)
     assert np.linalg.norm(back[:3, 3] - start[:3, 3]) < 0.01, "on the table where it was"
     assert back[:3, 2] @ np.array([0.0, 0.0, 1.0]) > math.cos(math.radians(5))
 
@@ -184,25 +158,22 @@ async def test_the_spoon_goes_into_its_holder_and_comes_back_into_the_same_grasp
     events: list[dict[str, object]] = []
     runtime.bus.listen(lambda e: events.append(e.data) if e.kind is EventKind.TOOL else None)
 
-    def spoon_in_hand(sim: SimWorld) -> np.ndarray:
-        return np.linalg.inv(sim.arm.tool_pose()) @ body_pose(sim.client, sim.arm.spoon)
-
-    before = await engine.run(spoon_in_hand)
+    before = await engine.run(operations.spoon_in_hand)
     await put_spoon_away(ctx)
     assert holding(ctx).holding is None and holding(ctx).result is GripResult.EMPTY
     holder = runtime.driver.info.spoon_holder
     assert holder is not None
-    resting = await engine.run(lambda sim: body_pose(sim.client, sim.arm.spoon))
+    resting = await engine.run(operations.spoon_pose)
     assert np.linalg.norm(resting[:3, 3] - holder[:3, 3]) < 0.002, "the spoon sits in its holder"
-    tip_clear = await engine.run(lambda sim: sim.arm.tool_pose()[2, 3])
+    tip_clear = (await engine.run(operations.tool_pose))[2, 3]
     assert tip_clear > holder[2, 3] + 0.05, "the hand went back up"
 
     await take_spoon(ctx)
     state = holding(ctx)
     assert state.result is GripResult.HOLDING and state.holding is ToolName.SPOON
     assert abs(state.width - SPOON_GRIP_WIDTH) < 0.003
-    caught = await engine.run(lambda sim: sim.arm.grasp.last_grasp_error.copy())
-    after = await engine.run(spoon_in_hand)
+    caught = await engine.run(operations.last_grasp_error)
+    after = await engine.run(operations.spoon_in_hand)
     error = np.linalg.inv(before) @ after
     angle = math.degrees(math.acos(min(1.0, (np.trace(error[:3, :3]) - 1) / 2)))
     assert np.linalg.norm(error[:3, 3]) < 0.002 and angle < 2.0, (error, angle)

@@ -5,7 +5,7 @@ protocols and is found by its entry-point name in the group ``feedd.drivers`` (s
 
 Threading contract. The controller calls everything here from the asyncio event loop thread.
 Calls marked *non-blocking* must return in well under a millisecond: they read or write a slot
-that the driver's own owner thread (the sim's physics thread, a hardware I/O thread) fills or
+that the driver's own owner thread (the sim's I/O thread, a hardware I/O thread) fills or
 drains. ``halt`` must be safe to call from any thread and take effect within one control tick.
 
 Units are SI, poses are in the robot base frame, quaternions are (x, y, z, w).

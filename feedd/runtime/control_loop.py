@@ -2,8 +2,13 @@
 
 Each tick steps the active motion (planner + one joint command, or a heartbeat when nothing moves:
 the driver's watchdog hears from the loop every tick), runs the runtime's after-tick checks (a halt it
-did not ask for, a new scene frame), lets vision that holds the clock finish (lockstep only), then
-advances the clock by one tick and wakes whatever waits on it.
+did not ask for, a new scene frame), advances the clock by one tick and wakes whatever waits on it.
+
+Lockstep (fast mode) is repeatable: vision started in tick N runs while the world advances (the
+physics is another process, so the two overlap on two cores) and the next tick's control step waits
+for it. Whatever the machine's load, a result is used at the same tick, so the same seed and config
+give the same meal. Work started off the loop is held by ``off_loop``; a job that starts a chain of
+such work holds the clock from its creation (``hold``).
 """
 
 from __future__ import annotations
@@ -31,6 +36,8 @@ T = TypeVar("T")
 # Real-time ticks later than this re-anchor their schedule (as the sim's pacer does): a stall is
 # counted once at its size, not again as lag on every tick after it.
 LAG_REANCHOR_S = 0.1
+# A driver whose clock cannot advance is retried this often (wall time), not in a busy loop.
+DEAD_CLOCK_RETRY_S = 0.2
 
 
 def _percentile(values: collections.deque[float], q: float) -> float:
@@ -64,7 +71,7 @@ class ControlLoop:
         self.tick_late = 0  # ticks that woke more than one period late
         self._motion: Motion | None = None
         self._motion_done: asyncio.Future[MotionStep] | None = None
-        self._holds: set[asyncio.Task[Any]] = set()
+        self._holds: set[asyncio.Future[Any]] = set()
         self._ticker: asyncio.Task[None] | None = None
         self._running = False
 
@@ -89,6 +96,8 @@ class ControlLoop:
         dt = 1.0 / self.config.control.tick_hz
         due: float | None = None  # wall time this tick should wake (real time only)
         while self._running:
+            if self.lockstep:
+                await self._settle()  # vision started last tick is in before this tick decides
             started = time.perf_counter()  # measures lateness and the tick's cost, never drives timing
             if not self.lockstep:
                 due = started if due is None else due
@@ -108,9 +117,15 @@ class ControlLoop:
             if spent > dt:
                 self.tick_overruns += 1
             await self._after_tick(driver_error)
-            if self.lockstep and self._holds:
-                await self._wait_for_holds()
-            await self.clock.advance(dt)
+            if self.lockstep:
+                await asyncio.sleep(0)  # jobs created in this tick take their holds before the advance
+            try:
+                await self.clock.advance(dt)
+            except DriverError as err:  # no clock (the sim's process died): a fault; keep serving commands
+                self._motion_finished(None, error=err)
+                await self._after_tick(err)
+                await asyncio.sleep(DEAD_CLOCK_RETRY_S)
+                continue
             self.tick_count += 1
             self.timers.fire()
             await asyncio.sleep(0)
@@ -122,22 +137,31 @@ class ControlLoop:
         if lag > dt:
             self.tick_late += 1
 
-    async def _wait_for_holds(self) -> None:
-        """Lockstep: the clock waits for vision (repeatable runs), and the watchdog hears from us."""
+    async def _settle(self) -> None:
+        """Lockstep: wait until no held work is left, then let what it woke run to its next wait (a
+        result's consumer may start the next link of a chain). The watchdog hears from us meanwhile."""
         beat = self.config.control.watchdog_s / 3
-        while pending := [task for task in self._holds if not task.done()]:
+        while True:
+            pending = [task for task in self._holds if not task.done()]
+            if not pending:
+                await asyncio.sleep(0)
+                if not any(not task.done() for task in self._holds):
+                    return
+                continue
             await asyncio.wait(pending, timeout=beat)
             with contextlib.suppress(DriverError):  # the next tick reports a lost link
                 self.driver.arm.heartbeat()
 
+    def hold(self, task: asyncio.Future[Any]) -> None:
+        """In lockstep the clock does not move past the next tick until ``task`` is done."""
+        self._holds.add(task)
+        task.add_done_callback(self._holds.discard)
+
     async def off_loop(self, fn: Callable[..., T], *args: Any) -> T:
         """Run blocking work in a thread; in lockstep the clock waits for it (repeatable runs)."""
         task = asyncio.ensure_future(asyncio.to_thread(fn, *args))
-        self._holds.add(task)
-        try:
-            return await task
-        finally:
-            self._holds.discard(task)
+        self.hold(task)
+        return await task
 
     def loop_health(self) -> dict[str, Any]:
         """Tick metrics: compute time per tick, and how late ticks woke (real time; lockstep has no
