@@ -1,6 +1,14 @@
 """The workspace camera's three-point calibration in the sim: its error against the sim's true pose.
 
     .venv/bin/python bench/bench_calibration.py [--seeds 1 2 3] [--points 3] [--json]
+    .venv/bin/python bench/bench_calibration.py --scene [--seeds 100 ... 119] [--poses 10]
+
+With ``--scene``: the calibrations of sim/calibration_scene.py (the feeding paper's ball, the wrist
+camera's hand-eye on an ArUco board, three points marked by the ball), each against the scene's
+truth, on held-out seeds (the scene's settings were chosen on seeds 0-4); prints per method the
+median and the worst error in mm and degrees and the median wall time of one calibration.
+
+Without it:
 
 One daemon per seed (the real give flow's calibration, lockstep sim, the arm at its top speed), as
 the dashboard's **Calibrate camera** runs it. Prints per seed the fit's residual, its rotation and
@@ -50,13 +58,60 @@ async def one(seed: int, points: int, data_dir: str) -> dict[str, Any]:
     return result
 
 
+HELD_OUT_SEEDS = list(range(100, 120))
+
+
+def scene_figures(seeds: list[int], poses: int) -> dict[str, dict[str, float]]:
+    from sim.calibration_scene import run_ball, run_hand_eye, run_three_point
+
+    methods = {
+        "ball": lambda seed: run_ball(seed, poses),
+        "hand-eye": lambda seed: run_hand_eye(seed, poses),
+        "three-point": run_three_point,
+    }
+    figures = {}
+    for name, run in methods.items():
+        mm, deg, wall = [], [], []
+        for seed in seeds:
+            start = time.perf_counter()
+            result = run(seed)
+            wall.append(time.perf_counter() - start)
+            assert result.truth_error is not None
+            mm.append(1000 * result.truth_error.translation_m)
+            deg.append(result.truth_error.rotation_deg)
+        figures[name] = {
+            "median_mm": round(statistics.median(mm), 2),
+            "max_mm": round(max(mm), 2),
+            "median_deg": round(statistics.median(deg), 3),
+            "max_deg": round(max(deg), 3),
+            "median_wall_s": round(statistics.median(wall), 2),
+        }
+    return figures
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    parser.add_argument("--seeds", type=int, nargs="+", default=None)
     parser.add_argument("--points", type=int, default=3, help="3 (the paper's) or more, up to 6")
+    parser.add_argument("--scene", action="store_true", help="ball, hand-eye, three-point in their scene")
+    parser.add_argument("--poses", type=int, default=10, help="--scene: arm poses per calibration")
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--data-dir", default="/tmp/feedd-bench-calibration")
     args = parser.parse_args()
+    if args.scene:
+        seeds = args.seeds or HELD_OUT_SEEDS
+        figures = scene_figures(seeds, args.poses)
+        if args.json:
+            print(json.dumps({"seeds": seeds, "poses": args.poses, "figures": figures}, indent=1))
+            return
+        print(f"against the scene's truth, seeds {seeds[0]}-{seeds[-1]} ({len(seeds)}), {args.poses} poses:")
+        for name, f in figures.items():
+            print(
+                f"  {name:12s} median {f['median_mm']:5.2f} mm {f['median_deg']:6.3f} deg, "
+                f"worst {f['max_mm']:5.2f} mm {f['max_deg']:6.3f} deg, {f['median_wall_s']:.2f} s each"
+            )
+        return
+    args.seeds = args.seeds or [1, 2, 3]
     results = []
     for seed in args.seeds:
         result = asyncio.run(one(seed, args.points, args.data_dir))

@@ -7,6 +7,7 @@ feedd run [--config FILE] [--host H] [--port P]                    the daemon (s
 feedd check-config FILE                                            validate a config file
 feedd drivers                                                      the installed drivers
 feedd check-driver NAME [--config FILE]                            the conformance suite against NAME
+feedd calibrate {ball,hand-eye,three-point} [--joint-poses P] [--out F]  a camera's extrinsics, its error
 """
 
 from __future__ import annotations
@@ -363,6 +364,140 @@ def cmd_check_driver(args: argparse.Namespace) -> int:
     return 0 if all(result == "ok" for _, result in results) else 1
 
 
+CALIBRATION_RIGS = "feedd.calibration_rigs"
+
+
+def _write_calibration(path: Path, run: Any) -> None:
+    """Merge one camera's extrinsics into the setup's file (the other cameras' entries stay); a file
+    that is not a calibration file is refused, never overwritten."""
+    from feedd.vision.calibration import CalibrationError, extrinsics_from_dict
+
+    cameras: dict[str, Any] = {}
+    if path.exists():
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+            extrinsics_from_dict(data)
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, CalibrationError) as err:
+            raise ConfigError(f"--out {path}: not a calibration file, not overwritten: {err}") from None
+        cameras = dict(data["cameras"])
+    cameras[run.camera] = run.extrinsics.to_dict()
+    partial = path.with_name(path.name + ".partial")
+    partial.write_text(json.dumps({"cameras": cameras}, indent=2) + "\n", encoding="utf-8")
+    partial.replace(path)  # a crash mid-write leaves the old file, not half a new one
+
+
+def _joint_poses(path: str) -> list[Any]:
+    """Taught joint poses for a calibration: ``poses = [[q1..q7], ...]`` in a TOML or JSON file."""
+    import tomllib
+
+    import numpy as np
+
+    file = Path(path)
+    try:
+        text = file.read_text(encoding="utf-8")
+        data = tomllib.loads(text) if file.suffix == ".toml" else json.loads(text)
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise ConfigError(f"--joint-poses {path}: cannot read it: {err}") from None
+    poses = data.get("poses") if isinstance(data, dict) else None
+    if not isinstance(poses, list) or not all(
+        isinstance(q, list) and q and all(isinstance(v, int | float) and not isinstance(v, bool) for v in q)
+        for q in poses
+    ):
+        raise ConfigError(f"--joint-poses {path}: needs poses = [[joint angles, rad], ...]")
+    return [np.array(q, dtype=float) for q in poses]
+
+
+def _merge_uncalibrated(args: argparse.Namespace, overrides: dict[str, Any]) -> dict[str, Any]:
+    """A composite's cameras are calibrated before they have extrinsics, and the composite refuses a
+    camera without them. The rig never reads a frame's pose, so for the calibration (never for the
+    daemon) every mount of the config file gets the identity and the stored file is not read."""
+    from feedd.config import DEFAULT_CONFIG_PATH, read_config_file
+
+    raw = read_config_file(Path(args.config) if args.config else DEFAULT_CONFIG_PATH)
+    driver = raw.get("driver", {}) if isinstance(raw.get("driver"), dict) else {}
+    name = args.driver or driver.get("name")
+    settings = driver.get("settings", {}) if isinstance(driver.get("settings"), dict) else {}
+    mounts = settings.get("mounts", {}) if isinstance(settings.get("mounts"), dict) else {}
+    if name != "composite" or not mounts:
+        return overrides
+    identity = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+    placeholders = {"extrinsics": {camera: identity for camera in mounts}, "calibration": None}
+    return {**overrides, "driver": {**overrides.get("driver", {}), "settings": placeholders}}
+
+
+async def _calibrate_on_driver(config: Config, args: argparse.Namespace, camera: str) -> Any:
+    """The calibration over the configured driver: the arm moved through the taught poses."""
+    import numpy as np
+
+    from feedd.drivers.calibration_rig import calibrate
+    from feedd.drivers.protocol import DriverOptions
+    from feedd.drivers.registry import load_driver_factory
+
+    poses = _joint_poses(args.joint_poses)
+    factory = load_driver_factory(config.driver.name)
+    options = DriverOptions(realtime=True, seed=config.driver.seed, settings=config.driver.settings)
+    driver = await factory(options)
+    try:
+        return await calibrate(
+            driver, args.method, camera, poses, np.array(args.ball_offset), args.ball_radius
+        )
+    finally:
+        driver.arm.halt()
+        await driver.close()
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    """Run a calibration: on a simulator its scene (against its truth), on a robot the taught poses."""
+    from importlib.metadata import entry_points
+
+    from feedd.drivers.protocol import DriverError
+    from feedd.vision.calibration import CalibrationError
+
+    if args.poses < 3:
+        print("--poses: at least three poses are needed", file=sys.stderr)
+        return 2
+    overrides: dict[str, Any] = {"driver": {"name": args.driver}} if args.driver else {}
+    if args.joint_poses is not None:
+        overrides = _merge_uncalibrated(args, overrides)
+    config = _config_from_args(args, overrides)
+    driver = config.driver.name
+    rigs = {entry.name: entry for entry in entry_points(group=CALIBRATION_RIGS)}
+    camera = args.camera or ("spoon" if args.method == "hand-eye" else "scene")
+    try:
+        if driver in rigs:
+            run = rigs[driver].load()(args.method, args.poses, args.seed)
+            if args.camera:
+                run = type(run)(args.camera, run.extrinsics, run.truth_error, run.summary)
+        elif args.joint_poses is None:
+            print(
+                f"driver {driver!r} is a robot: give the taught poses to move through with --joint-poses "
+                "FILE (poses = [[joint angles, rad], ...]); clear the table and keep people away",
+                file=sys.stderr,
+            )
+            return 2
+        else:
+            run = asyncio.run(_calibrate_on_driver(config, args, camera))
+    except (CalibrationError, DriverError) as err:
+        print(f"calibration failed (the arm is halted): {err}", file=sys.stderr)
+        return 1
+    extrinsics = run.extrinsics
+    frame = "base_from_camera" if extrinsics.mount.value == "table" else "tool_from_camera"
+    print(f"{args.method} calibration of camera {run.camera!r} ({extrinsics.mount.value}): {run.summary}")
+    print(f"  fit error: {1000 * extrinsics.rms_m:.2f} mm rms over {extrinsics.poses} poses")
+    if run.truth_error is not None:
+        print(
+            f"  against the simulator's truth: {1000 * run.truth_error.translation_m:.2f} mm, "
+            f"{run.truth_error.rotation_deg:.3f} degrees"
+        )
+    print(f"  {frame}:")
+    for row in extrinsics.pose:
+        print("    " + " ".join(f"{v:9.5f}" for v in row))
+    if args.out:
+        _write_calibration(Path(args.out), run)
+        print(f"  stored in {args.out} (cameras.{run.camera}): set driver.settings.calibration to it")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="feedd", description="Assistive feeding robot daemon")
     parser.add_argument("--log-level", default=os.environ.get("FEEDD_LOG_LEVEL", "WARNING"))
@@ -404,6 +539,25 @@ def build_parser() -> argparse.ArgumentParser:
     check_driver.add_argument("name")
     check_driver.add_argument("--config", default=None, help="its [driver.settings] (e.g. a robot's host)")
     check_driver.set_defaults(func=cmd_check_driver)
+
+    calibrate = sub.add_parser("calibrate", help="calibrate a camera (ball, hand-eye, three-point)")
+    calibrate.add_argument("method", choices=["ball", "hand-eye", "three-point"])
+    calibrate.add_argument("--driver", default=None, help="whose rig (default: the config's driver)")
+    calibrate.add_argument("--config", default=None)
+    calibrate.add_argument("--out", default=None, help="the setup's calibration file (JSON), merged into")
+    calibrate.add_argument("--camera", default=None, help="store it under this camera name")
+    calibrate.add_argument("--poses", type=int, default=10, help="sim: arm poses (ball, hand-eye)")
+    calibrate.add_argument("--seed", type=int, default=1, help="sim: the calibration scene's seed")
+    calibrate.add_argument("--joint-poses", default=None, help="robot: TOML/JSON file, poses = [[q...]]")
+    calibrate.add_argument(
+        "--ball-offset",
+        type=float,
+        nargs=3,
+        default=[0.0, 0.0, 0.0],
+        help="robot: ball centre in the tool frame, m",
+    )
+    calibrate.add_argument("--ball-radius", type=float, default=0.025, help="robot: m")
+    calibrate.set_defaults(func=cmd_calibrate)
     return parser
 
 

@@ -701,19 +701,21 @@ def _driver_problems(data: Mapping[str, Any]) -> list[tuple[str, str]]:
         return [(path, message)]
     problems: list[tuple[str, str]] = []
     settings = driver.get("settings", {})
+    arm_dof = declaration.arm_dof
     if isinstance(settings, Mapping):
         _, lines = _validate_lines(declaration.settings_model, settings)
         problems += [(_join("driver.settings", path), msg) for path, msg in lines]
+        if declaration.check_parts is not None:  # a composite: each part's table by its own model
+            report = declaration.check_parts(settings)
+            problems += [(_join("driver.settings", path), msg) for path, msg in report.problems]
+            arm_dof = report.arm_dof
     poses = data.get("poses", {})
     home = poses.get("home_joints") if isinstance(poses, Mapping) else None
     if home is None:
         home = PosesConfig.model_fields["home_joints"].default
-    if isinstance(home, list | tuple) and len(home) != declaration.arm_dof:
+    if arm_dof is not None and isinstance(home, list | tuple) and len(home) != arm_dof:
         problems.append(
-            (
-                "poses.home_joints",
-                f"{len(home)} joint angles, but the {name} arm has {declaration.arm_dof} joints",
-            )
+            ("poses.home_joints", f"{len(home)} joint angles, but the {name} arm has {arm_dof} joints")
         )
     return problems
 

@@ -20,8 +20,8 @@ TABLE_M, BOX_M = 0.8, 0.5
 
 
 class SoftwareD435:
-    def __init__(self, width: int = 64, height: int = 48, fps: int = 30) -> None:
-        self.width, self.height, self.fps = width, height, fps
+    def __init__(self, width: int = 64, height: int = 48, fps: int = 30, serial: str = SERIAL) -> None:
+        self.width, self.height, self.fps, self.serial = width, height, fps, serial
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._plugged = False
@@ -55,7 +55,7 @@ class SoftwareD435:
     def plug_in(self) -> None:
         device = rs.software_device()
         device.register_info(rs.camera_info.name, "Intel RealSense D435 (software)")
-        device.register_info(rs.camera_info.serial_number, SERIAL)
+        device.register_info(rs.camera_info.serial_number, self.serial)
         depth = device.add_sensor("Stereo Module")
         color = device.add_sensor("RGB Camera")
         depth_profile = depth.add_video_stream(self._stream(rs.stream.depth, 0, rs.format.z16, 2))
@@ -77,7 +77,7 @@ class SoftwareD435:
 
     def find(self, serial: str | None) -> rs.device:
         with self._lock:
-            if not self._plugged or serial not in (None, SERIAL):
+            if not self._plugged or serial not in (None, self.serial):
                 raise DriverError(f"no RealSense camera with serial {serial} is connected (connected: none)")
             return self.device
 

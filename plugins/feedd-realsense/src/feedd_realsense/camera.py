@@ -119,12 +119,14 @@ class RealSenseCamera:
         name: str,
         settings: CameraSettings,
         clock: Callable[[], float],
-        finder: DeviceFinder = find_device,
+        finder: DeviceFinder | None = None,
     ) -> None:
         self._name = name
         self._settings = settings
         self._clock = clock
-        self._finder = finder
+        # Looked up when called, not when defined: a test (or a composite driver's) can put a
+        # software device in its place.
+        self._finder = finder or find_device
         self._pose = settings.pose_matrix()
         self._lock = threading.Lock()
         self._latest: Frame | None = None
@@ -134,7 +136,7 @@ class RealSenseCamera:
         self._health = HealthReport(Health.OK)
         self._stop = threading.Event()
         # Open once here so that a missing camera or a wrong mode is an error at start, not a fault later.
-        self._streams: _Streams | None = _Streams(finder(settings.serial), settings)
+        self._streams: _Streams | None = _Streams(self._finder(settings.serial), settings)
         self._intrinsics = self._streams.intrinsics
         self._thread = threading.Thread(target=self._run, name=f"feedd-realsense-{name}", daemon=True)
         self._thread.start()
@@ -220,7 +222,7 @@ class RealSenseCamera:
 
 
 def open_cameras(
-    raw: Mapping[str, object], clock: Callable[[], float], finder: DeviceFinder = find_device
+    raw: Mapping[str, object], clock: Callable[[], float], finder: DeviceFinder | None = None
 ) -> dict[str, RealSenseCamera]:
     """Open every camera of ``raw`` (the cameras' settings table); DriverError naming the camera that
     is missing or cannot stream its mode, and then none is left open."""
