@@ -67,6 +67,7 @@ async def run_demo(
     scoop_events: list[dict[str, Any]] = []
     faults: list[dict[str, Any]] = []
     meal_id = ""
+    ended = sim0
     try:
         start_args = {} if food is None else {"food": food}
         result = await daemon.submit(Command(CommandKind.START_MEAL, CommandSource.CLI, start_args))
@@ -87,6 +88,7 @@ async def run_demo(
             elif event.kind is EventKind.FAULT:
                 faults.append(event.data)
             elif event.kind is EventKind.STATE:
+                ended = event.stamp
                 state = State(event.data["state"])
                 if state is State.FAULT:
                     raise RuntimeError(f"fault: {controller.fault_message}")
@@ -97,16 +99,16 @@ async def run_demo(
         # finish the last retreat, then close the meal
         while controller.state is not State.IDLE:
             event = await asyncio.wait_for(sub.get(), timeout=600)
-            if (
-                event is not None
-                and event.kind is EventKind.STATE
-                and event.data["state"] == State.FAULT.value
-            ):
-                raise RuntimeError(f"fault: {controller.fault_message}")
+            if event is not None and event.kind is EventKind.STATE:
+                if event.data["state"] == State.FAULT.value:
+                    raise RuntimeError(f"fault: {controller.fault_message}")
+                ended = event.stamp
             if controller.state is State.AWAITING_GO:
                 await daemon.submit(Command(CommandKind.GO, CommandSource.CLI))
         await daemon.submit(Command(CommandKind.END_MEAL, CommandSource.CLI))
-        sim_elapsed = clock.now() - sim0
+        # Sim time at the meal's last state change, not when this loop read it: in lockstep the meal is
+        # repeatable, the moment a task reads an event is not.
+        sim_elapsed = ended - sim0
     finally:
         sub.close()
         ticks = list(controller.tick_seconds)

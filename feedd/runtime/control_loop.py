@@ -40,6 +40,26 @@ LAG_REANCHOR_S = 0.1
 DEAD_CLOCK_RETRY_S = 0.2
 
 
+# Lockstep's settling yields at most this many times a tick: a task that yields forever (a bug) must
+# not stop the clock.
+_MAX_QUIESCE_YIELDS = 1000
+
+
+async def _quiesce() -> None:
+    """Yield until no other callback is ready to run: every task that can go on without time passing
+    or a thread finishing has reached its next wait. Without it, a chain of a few loop iterations (a
+    state change, the event to a subscriber, its command, the next step's first motion) finished
+    before or after the tick depending on how fast the sim's reply came back: the machine's load
+    leaked into the meal. asyncio does not publish its ready queue; the default loop's ``_ready`` is
+    read where it exists, else a fixed number of yields stands in for it."""
+    loop = asyncio.get_running_loop()
+    ready = getattr(loop, "_ready", None)
+    for _ in range(_MAX_QUIESCE_YIELDS if ready is not None else 50):
+        await asyncio.sleep(0)
+        if ready is not None and not ready:
+            return
+
+
 def _percentile(values: collections.deque[float], q: float) -> float:
     return float(np.percentile(np.fromiter(values, dtype=float), q)) if values else 0.0
 
@@ -72,6 +92,11 @@ class ControlLoop:
         self._motion: Motion | None = None
         self._motion_done: asyncio.Future[MotionStep] | None = None
         self._holds: set[asyncio.Future[Any]] = set()
+        # Set while the world stands still between advances (lockstep): work that finished off the loop
+        # while the world stepped resumes only once the step is over, so it sees the new clock time
+        # whether its thread was quicker than the physics or not.
+        self._world_still = asyncio.Event()
+        self._world_still.set()
         self._ticker: asyncio.Task[None] | None = None
         self._running = False
 
@@ -91,6 +116,7 @@ class ControlLoop:
             self._ticker.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await self._ticker
+        self._world_still.set()  # no step is under way any more: nothing waits for one to end
 
     async def _tick_loop(self) -> None:
         dt = 1.0 / self.config.control.tick_hz
@@ -118,16 +144,21 @@ class ControlLoop:
                 self.tick_overruns += 1
             await self._after_tick(driver_error)
             if self.lockstep:
-                await asyncio.sleep(0)  # jobs created in this tick take their holds before the advance
+                await _quiesce()  # what this tick woke runs to its next wait (and takes its holds) first
+            self._world_still.clear()
             try:
                 await self.clock.advance(dt)
             except DriverError as err:  # no clock (the sim's process died): a fault; keep serving commands
+                self._world_still.set()
                 self._motion_finished(None, error=err)
                 await self._after_tick(err)
                 await asyncio.sleep(DEAD_CLOCK_RETRY_S)
                 continue
             self.tick_count += 1
             self.timers.fire()
+            # After the timers: what waited on them and what finished off the loop during the step wake
+            # in the same order as work that finishes after it.
+            self._world_still.set()
             await asyncio.sleep(0)
 
     def _count_lag(self, lag: float, dt: float) -> None:
@@ -138,13 +169,13 @@ class ControlLoop:
             self.tick_late += 1
 
     async def _settle(self) -> None:
-        """Lockstep: wait until no held work is left, then let what it woke run to its next wait (a
+        """Lockstep: wait until no held work is left and what it woke has run to its next wait (a
         result's consumer may start the next link of a chain). The watchdog hears from us meanwhile."""
         beat = self.config.control.watchdog_s / 3
         while True:
             pending = [task for task in self._holds if not task.done()]
             if not pending:
-                await asyncio.sleep(0)
+                await _quiesce()
                 if not any(not task.done() for task in self._holds):
                     return
                 continue
@@ -161,7 +192,10 @@ class ControlLoop:
         """Run blocking work in a thread; in lockstep the clock waits for it (repeatable runs)."""
         task = asyncio.ensure_future(asyncio.to_thread(fn, *args))
         self.hold(task)
-        return await task
+        result = await task
+        if self.lockstep:
+            await self._world_still.wait()
+        return result
 
     def loop_health(self) -> dict[str, Any]:
         """Tick metrics: compute time per tick, and how late ticks woke (real time; lockstep has no
