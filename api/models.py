@@ -139,6 +139,8 @@ class BiteOut(Open):
     path_length_m: float | None = None
     duration_s: float | None = None
     wall_time: float | None = None
+    food: str | None = Field(None, description="What the bowl the bite came from held.")
+    bowl: str | None = Field(None, description="The bowl the bite came from (a meal may use several).")
 
 
 class ScoopOut(Open):
@@ -148,6 +150,8 @@ class ScoopOut(Open):
     correlation: float | None = None
     estimated_grams: float | None = None
     enough: bool | None = None
+    food: str | None = Field(None, description="What the bowl the scoop came from held.")
+    bowl: str | None = Field(None, description="The bowl the scoop came from.")
 
 
 class ResultOut(Open):

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import hashlib
 import itertools
 import os
@@ -28,6 +29,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -35,7 +37,7 @@ from feedd.commands import Command, CommandResult
 from feedd.events import EventBus
 from feedd.inputs.audio import RATE_HZ, Pcm16, resample
 from feedd.inputs.intents import MOTION_KINDS, STOP_KINDS
-from feedd.inputs.recognizer import Recognition, pocketsphinx_missing
+from feedd.inputs.recognizer import DECODER_OPTIONS, Recognition, pocketsphinx_missing
 from feedd.inputs.settings import SpeechConfig
 from feedd.inputs.speech import SpeechInput
 from feedd.inputs.speech_samples import (
@@ -301,7 +303,9 @@ async def fit(quick: bool, redecode: bool, only: str = "") -> int:
     conds = chosen_conditions(False, only)
     items = utterances(COMMAND_SAMPLES, FIT_TALK, everyday=False)
     voices = FIT_VOICES[:2] if quick else FIT_VOICES
-    tag = hashlib.sha1(",".join(conds).encode()).hexdigest()[:8]
+    # The decoder's options are part of the key: the recognitions differ with them.
+    key = ",".join(conds) + repr(sorted(DECODER_OPTIONS.items()))
+    tag = hashlib.sha1(key.encode()).hexdigest()[:8]
     cache = CACHE / f"fit-{'quick' if quick else 'all'}-{tag}.pickle"
     if cache.exists() and not redecode:
         heard: list[Heard] = pickle.loads(cache.read_bytes())
@@ -376,6 +380,9 @@ FIT_GRID: dict[str, tuple[float, ...]] = {
     "noisy_motion_margin": (0.6, 1.0, 1.5, 2.0),
     "bare_stop_max_mean_cost": (0.0, 1.0, 1.5, 2.0, 2.5),
 }
+# Keyword spotting for the wake word (wake_kws_threshold) and the decoder's word probability
+# (min_word_prob) were fitted too and chose 0, off (docs/inputs.md): they are not searched any more.
+# To measure them again, run the held-out bench with --set wake_kws_threshold=1e-30 (or min_word_prob).
 # Searched together: the noisy gates do nothing one at a time (each needs noisy_below_db and a stricter
 # value at once).
 _NOISY = ("noisy_below_db", "noisy_max_mean_cost", "noisy_max_word_cost", "noisy_motion_margin")
@@ -396,8 +403,11 @@ async def replay(speech: SpeechInput, recognition: Recognition) -> Command | Non
     return _parsed[gate]
 
 
-async def run(quick: bool, verbose: bool, fit_set: bool = False, only: str = "") -> int:
-    speech = new_speech(SpeechConfig(confirm_motion=False))
+async def run(
+    quick: bool, verbose: bool, fit_set: bool = False, only: str = "", gates: dict[str, Any] | None = None
+) -> int:
+    cfg = SpeechConfig(**(gates or {}), confirm_motion=False)
+    speech = new_speech(cfg)
     speech.grammar()  # load the decoder before timing
     if fit_set:  # the set the thresholds were fitted on, through the real gates (and their latency)
         voices, conds = FIT_VOICES, chosen_conditions(False, only)
@@ -410,7 +420,6 @@ async def run(quick: bool, verbose: bool, fit_set: bool = False, only: str = "")
         conds = {k: conds[k] for k in ("clean", "babble 10 dB", "phone")}
     started = time.perf_counter()
     heard = await hear_all(speech, voices, items, conds)
-    cfg = SpeechConfig()
     print(
         f"{'fit' if fit_set else 'held-out'} set: {len(voices)} voices "
         f"({', '.join(v.label for v in voices)}), "
@@ -418,9 +427,30 @@ async def run(quick: bool, verbose: bool, fit_set: bool = False, only: str = "")
         f"{cfg.max_wake_cost}, word {cfg.max_word_cost}, mean {cfg.max_mean_cost}, motion margin "
         f"{cfg.motion_margin}, noisy below {cfg.noisy_below_db} dB; {time.perf_counter() - started:.0f} s, "
         f"load average {os.getloadavg()[0]:.1f}"
+        + (f"; decoder {DECODER_OPTIONS}" if DECODER_OPTIONS else "")
+        + (f"; gates set {gates}" if gates else "")
     )
     report(heard, verbose)
     return 0
+
+
+def decoder_options(text: str) -> dict[str, str | float | bool]:
+    """'beam=1e-60,remove_noise=no' as keyword arguments (numbers and yes/no parsed): pocketsphinx
+    options for --decoder, SpeechConfig fields for --set."""
+    found: dict[str, str | float | bool] = {}
+    for item in filter(None, (part.strip() for part in text.split(","))):
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise SystemExit(f"--decoder and --set want key=value items, not {item!r}")
+        raw = value.strip()
+        parsed: str | float | bool = raw
+        if raw in ("yes", "no"):
+            parsed = raw == "yes"
+        else:
+            with contextlib.suppress(ValueError):
+                parsed = int(raw) if raw.lstrip("-").isdigit() else float(raw)
+        found[key.strip()] = parsed
+    return found
 
 
 def main() -> int:
@@ -432,15 +462,27 @@ def main() -> int:
     parser.add_argument(
         "--conditions", default="", help="comma-separated conditions only (e.g. 'clean,phone'), to iterate"
     )
+    parser.add_argument(
+        "--decoder",
+        default="",
+        help="extra pocketsphinx options, e.g. 'beam=1e-60,topn=8,remove_noise=no' (decoder experiments)",
+    )
+    parser.add_argument(
+        "--set",
+        default="",
+        help="gates other than SpeechConfig's defaults, e.g. 'max_wake_cost=3.0' (to compare)",
+    )
     parser.add_argument("--verbose", action="store_true")
     options = parser.parse_args()
+    DECODER_OPTIONS.update(decoder_options(options.decoder))
     for missing in (espeak_missing(), pocketsphinx_missing()):
         if missing:
             print(f"cannot run: {missing}", file=sys.stderr)
             return 2
     if options.fit:
         return asyncio.run(fit(options.quick, options.redecode, options.conditions))
-    return asyncio.run(run(options.quick, options.verbose, options.fit_set, options.conditions))
+    gates = decoder_options(options.set)
+    return asyncio.run(run(options.quick, options.verbose, options.fit_set, options.conditions, gates))
 
 
 if __name__ == "__main__":

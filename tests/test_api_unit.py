@@ -161,9 +161,24 @@ class FakeController:
     def camera_overlays(self) -> CameraOverlays:
         return CameraOverlays(mouth=None, mouth_age_s=math.inf)
 
-    def finish_bite(self, grams: float, rescoops: int) -> None:
-        """What the real flow publishes at the end of one bite, then back to idle."""
+    def finish_bite(self, grams: float, rescoops: int, bowl: tuple[str, str] | None = None) -> None:
+        """What the real flow publishes at the end of one bite, then back to idle. ``bowl``: the
+        (food, bowl name) its scoop and bite came from, as feed.Scoop and feed.Bite carry them."""
         self.bites += 1
+        where = {} if bowl is None else {"food": bowl[0], "bowl": bowl[1]}
+        if bowl is not None:
+            self.bus.publish(
+                EventKind.SCOOP,
+                meal_id=self.meal_id,
+                bite_index=self.bites,
+                attempt=1,
+                scoop_point=[0.45, -0.2, 0.02],
+                correlation=0.9,
+                estimated_grams=grams,
+                enough=True,
+                path_length_m=0.4,
+                **where,
+            )
         self.bus.publish(
             EventKind.BITE,
             meal_id=self.meal_id,
@@ -174,6 +189,7 @@ class FakeController:
             mouth_estimate=[0.7, 0.1, 0.4],
             path_length_m=1.2,
             duration_s=20.0,
+            **where,
         )
         self.set_state(State.IDLE, "retreated")
 
@@ -482,6 +498,28 @@ async def test_meals_and_bites_from_the_log_with_paging(served: Served) -> None:
         assert (await http.get("/api/v1/meals", params={"limit": 0})).status_code == 422
         commands = (await http.get("/api/v1/commands", params={"meal_id": "meal-1"})).json()["items"]
         assert {c["command"] for c in commands} >= {"start_meal", "go"}
+
+
+async def test_meal_says_which_bowl_each_bite_and_scoop_came_from(served: Served) -> None:
+    """A meal that scoops from a second bowl: each bite and scoop in GET /meals/{id} names its food
+    and bowl; a bite logged without them (an older flow) says null, not a guess."""
+    controller = served.daemon.controller
+    async with served.client() as http:
+        await http.post("/api/v1/commands/start_meal", headers=JSON)
+        controller.finish_bite(grams=4.0, rescoops=0, bowl=("rice", "feeding bowl"))
+        controller.finish_bite(grams=3.0, rescoops=0, bowl=("peas", "bowl of peas"))
+        controller.finish_bite(grams=5.0, rescoops=0)
+        await asyncio.to_thread(served.daemon.store.flush)
+        meal = (await http.get("/api/v1/meals/meal-1")).json()
+    assert [(b["bite_index"], b["food"], b["bowl"]) for b in meal["bites"]] == [
+        (1, "rice", "feeding bowl"),
+        (2, "peas", "bowl of peas"),
+        (3, None, None),
+    ]
+    assert [(s["bite_index"], s["food"], s["bowl"]) for s in meal["scoops"]] == [
+        (1, "rice", "feeding bowl"),
+        (2, "peas", "bowl of peas"),
+    ]
 
 
 # ---------------------------------------------------------------------------------------------- access

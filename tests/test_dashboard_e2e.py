@@ -4,6 +4,7 @@ work the single-switch scan, and reconnect by itself when the daemon restarts.""
 
 from __future__ import annotations
 
+import asyncio
 import shutil
 from collections.abc import AsyncIterator
 from pathlib import Path
@@ -14,7 +15,7 @@ import pytest_asyncio
 
 from api.app import create_app
 from api.server import ApiServer
-from feedd.commands import Command, CommandKind, CommandResult
+from feedd.commands import Command, CommandKind, CommandResult, CommandSource
 from feedd.config import Config, load_config, parse_config
 from feedd.daemon import Daemon
 from feedd.events import EventKind
@@ -285,3 +286,45 @@ async def test_drink_give_and_the_object_table_render_and_send(tmp_path: Path) -
 
     gives = [c.args for c in sent if c.kind is CommandKind.GIVE]
     assert {"object_id": 3} in gives and {"description": "the red jar on the left"} in gives
+
+
+async def test_bite_chart_says_which_bowl_each_bite_came_from(tmp_path: Path) -> None:
+    """A meal with two bowls against the API's fake: the bites already in the log (read from GET
+    /meals/{id} on load) and a bite that arrives live (its BITE event) each show their food under the
+    bar and their bowl in its tooltip, and the summary counts the bites per bowl."""
+    from tests.test_api_unit import FakeDaemon, make_config
+
+    daemon = FakeDaemon(make_config(tmp_path), tmp_path)
+    controller = daemon.controller
+    await controller.submit(Command(CommandKind.START_MEAL, CommandSource.HTTP))
+    controller.finish_bite(grams=4.0, rescoops=0, bowl=("rice", "feeding bowl"))
+    controller.finish_bite(grams=3.0, rescoops=1, bowl=("peas", "bowl of peas"))
+    await asyncio.to_thread(daemon.store.flush)
+    server = ApiServer(create_app(daemon), "127.0.0.1", 0)
+    await server.start()
+    try:
+        async with playwright_api.async_playwright() as p:
+            browser = await p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            context = await browser.new_context(viewport={"width": 1400, "height": 1000}, bypass_csp=True)
+            tab = await context.new_page()
+            tab.set_default_timeout(60_000)
+            errors: list[str] = []
+            tab.on("pageerror", lambda err: errors.append(str(err)))
+            await tab.goto(f"http://127.0.0.1:{server.port}/", wait_until="domcontentloaded")
+            await tab.wait_for_selector("#connection.up")
+            foods = "Array.from(document.querySelectorAll('#bite-chart text.bite-food'), t => t.textContent)"
+            await tab.wait_for_function(f"{foods}.length === 2")
+            assert await tab.evaluate(foods) == ["rice", "peas"]
+            peas = tab.locator("#bite-chart rect.bite-bar[data-bowl='bowl of peas'] title")
+            assert "Bite 2 from the bowl of peas (peas): 3.0 g" in await peas.text_content()
+            assert "feeding bowl: 1, bowl of peas: 1" in await tab.text_content("#bite-summary")
+
+            controller.finish_bite(grams=5.0, rescoops=0, bowl=("peas", "bowl of peas"))  # live
+            await tab.wait_for_function(f"{foods}.length === 3")
+            assert await tab.evaluate(foods) == ["rice", "peas", "peas"]
+            assert "feeding bowl: 1, bowl of peas: 2" in await tab.text_content("#bite-summary")
+            assert not errors, errors
+            await browser.close()
+    finally:
+        await server.stop()
+        daemon.store.close()

@@ -149,6 +149,25 @@ def test_the_gates_refuse_what_the_recogniser_forced_and_let_stops_win(
     assert (gate[0] if isinstance(gate, tuple) else gate) == expected
 
 
+def test_keyword_spotting_and_word_probability_gates_refuse_when_set() -> None:
+    """wake_kws_threshold: the wake word must have been spotted at that threshold or a stricter one;
+    min_word_prob: every word that carries the command must reach it. Both off (0) by default."""
+    go = heard("robot next please", (0.5, 0.5, 0.5), stop_margin=3.0, no_margin=3.0)
+    speech, _router, _clock, _events = make(wake_kws_threshold=1e-30)
+    assert speech.gate(replace(go, wake_spotted=(1e-40, 1e-30, 1e-20))) == "next please"
+    for spotted in ((1e-40,), (), None):
+        refused = speech.gate(replace(go, wake_spotted=spotted))
+        assert isinstance(refused, tuple) and refused[0] == "no_wake_word", spotted
+    # a stop without the wake word is not spotted for: it needs none
+    assert speech.gate(heard("stop please", (0.5, 1.0))) == "stop please"
+    speech, _router, _clock, _events = make(min_word_prob=0.6)
+    assert speech.gate(replace(go, word_probs=(0.7, 0.65, 0.1))) == "next please"  # "please": a function word
+    refused = speech.gate(replace(go, word_probs=(0.7, 0.5, 0.9)))
+    assert isinstance(refused, tuple) and refused[0] == "unsure"
+    plain, _router, _clock, _events = make(wake_kws_threshold=0.0, min_word_prob=0.0)
+    assert plain.gate(replace(go, wake_spotted=(), word_probs=(0.1, 0.1, 0.1))) == "next please"
+
+
 def test_a_stop_without_the_wake_word_can_be_turned_off() -> None:
     speech, _router, _clock, _events = make(bare_stop_max_mean_cost=0.0)
     refused = speech.gate(heard("stop", (0.2,)))
@@ -194,6 +213,23 @@ async def test_spoken_stop_words_never_become_a_motion(text: str) -> None:
             outcome = await speech.hear(synthesize(said, voice.name, words_per_minute=voice.speed))
             moved = [c.kind for c in router.commands if c.kind in MOTION_KINDS]
             assert not moved and outcome.pending is None, (voice.label, said, outcome.recognition)
+
+
+@needs_audio
+async def test_keyword_spotting_finds_the_spoken_wake_word_only_when_asked() -> None:
+    """With wake_kws_threshold set, the start of the speech is searched for the wake word alone, and
+    a wake word found there passes the gate (the other gates still decide); without it, no keyword
+    search runs."""
+    voice = VOICES[0]
+    pcm = synthesize("robot drink", voice.name, words_per_minute=voice.speed, pitch=voice.pitch)
+    spotting, _router, _clock, _events = make(confirm_motion=False, wake_kws_threshold=1e-30)
+    outcome = await spotting.hear(pcm)
+    assert outcome.recognition is not None and outcome.recognition.wake_spotted == (1e-30,)
+    assert outcome.refusal != "no_wake_word", outcome.reason
+    plain, _router, _clock, _events = make(confirm_motion=False)
+    again = await plain.hear(pcm)
+    assert again.recognition is not None and again.recognition.wake_spotted is None
+    assert again.recognition.decodes < outcome.recognition.decodes
 
 
 @needs_audio

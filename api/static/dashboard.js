@@ -489,21 +489,47 @@
         "data-bite": bite.bite_index,
       }, chart);
       const rescoops = Number(bite.rescoops) || 0;
+      if (bite.bowl) bar.setAttribute("data-bowl", bite.bowl);
       svg("title", {}, bar).textContent =
-        `Bite ${bite.bite_index}: ${taken ? g.toFixed(1) + " g" : bite.result}, ${rescoops} re-scoop(s)`;
+        `Bite ${bite.bite_index}${fromBowl(bite)}: ${taken ? g.toFixed(1) + " g" : bite.result}, ` +
+        `${rescoops} re-scoop(s)`;
       for (let r = 0; r < rescoops; r++) {
         svg("circle", { class: "rescoop-dot", cx: x + barW / 2, cy: top + plotH - h - 7 - r * 10, r: 4 }, chart);
       }
-      svg("text", { x: x + barW / 2, y: H - 10, "text-anchor": "middle" }, chart).textContent =
+      svg("text", { x: x + barW / 2, y: H - 16, "text-anchor": "middle" }, chart).textContent =
         String(bite.bite_index);
+      // Which food each bite was (a meal may scoop from a second bowl): under its number.
+      if (bite.food) {
+        svg("text", { class: "bite-food", x: x + barW / 2, y: H - 3, "text-anchor": "middle" }, chart)
+          .textContent = bite.food.length > 9 ? bite.food.slice(0, 8) + "…" : bite.food;
+      }
     });
     const taken = bites.filter((b) => b.result === "taken");
     const total = taken.reduce((s, b) => s + (Number(b.estimated_grams) || 0), 0);
     const rescoops = bites.reduce((s, b) => s + (Number(b.rescoops) || 0), 0);
     $("bites-title").textContent = mealIsCurrent ? "This meal" : mealId ? "Last meal" : "This meal";
     $("bite-summary").textContent = bites.length
-      ? `${taken.length} of ${bites.length} bites taken, about ${total.toFixed(1)} g, ${rescoops} re-scoop(s)`
+      ? `${taken.length} of ${bites.length} bites taken, about ${total.toFixed(1)} g, ` +
+        `${rescoops} re-scoop(s)${bowlCounts(bites)}`
       : "No bites yet.";
+  }
+
+  // " from the bowl of peas (peas)": where a bite came from, for its tooltip.
+  function fromBowl(bite) {
+    if (!bite.bowl && !bite.food) return "";
+    const food = bite.food && bite.food !== bite.bowl ? ` (${bite.food})` : "";
+    return ` from ${bite.bowl ? "the " + bite.bowl : "the bowl"}${food}`;
+  }
+
+  // " · rice bowl: 2, bowl of peas: 1": bites per bowl, when the meal's bites say which.
+  function bowlCounts(list) {
+    const counts = new Map();
+    list.forEach((b) => {
+      const name = b.bowl || b.food;
+      if (name) counts.set(name, (counts.get(name) || 0) + 1);
+    });
+    if (!counts.size) return "";
+    return " · " + Array.from(counts, ([name, n]) => `${name}: ${n}`).join(", ");
   }
 
   async function loadMeal(id, current) {

@@ -10,6 +10,8 @@ and "no": the speech adapter lets the stop win or refuses the motion when either
 (SpeechConfig, fitted by bench/bench_speech.py --fit). Each slower decode runs only where it can
 still change the answer: the phone loop not when the loud frames already refuse the words, the rivals
 not for a stop or a refusal.
+Keyword spotting for the wake word (SpeechConfig.wake_kws_threshold) can be asked for too; it is
+off, as measured (docs/inputs.md).
 The decoder is not thread-safe: one lock serialises it, and callers run it off the event loop.
 """
 
@@ -42,10 +44,16 @@ def pocketsphinx_missing() -> str | None:
 STOP_SEARCH = "feedd_stops"
 RIVALS_SEARCH = "feedd_rivals"  # the stop words and "no"
 PHONE_SEARCH = "feedd_phones"
+WAKE_SEARCH = "feedd_wake"  # + the threshold: one keyword-spotting search per threshold
+# Keyword spotting looks for the wake word in this much of the speech only: it must come first.
+WAKE_SPOT_S = 1.2
 _NO_COST = 0.0
 # Words of the grammar that do not change which command or object is meant (Recognition.worst_cost).
 FUNCTION_WORDS = frozenset({"the", "a", "me", "my", "i", "to", "with", "some", "please"})
-# Extra pocketsphinx options (beams, topn), for the benchmark's latency experiments.
+# Extra pocketsphinx options, for the benchmark's decoder experiments (bench_speech.py --decoder).
+# pocketsphinx's own beams and topn stay: wider ones (beam, pbeam 1e-60, wbeam 1e-40, topn 8) raised
+# the commands right on the fit voices only with looser gates, and those let talk after the wake word
+# through on the held-out voices (docs/inputs.md).
 DECODER_OPTIONS: dict[str, Any] = {}
 
 
@@ -69,6 +77,11 @@ class Recognition:
     # gates are stricter (SpeechConfig.noisy_below_db).
     snr_db: float = 99.0
     decodes: int = 0  # searches run: 1 (nothing heard), 2 (grammar, phone loop), 4 (and stop, no)
+    # Per word: pocketsphinx's own segment probability in the grammar search (0-1).
+    word_probs: tuple[float, ...] = ()
+    # The keyword-spotting thresholds (of those asked for) at which the wake word was found at the
+    # start of the speech; None: not searched.
+    wake_spotted: tuple[float, ...] | None = None
 
     @property
     def worst_cost(self) -> float:
@@ -79,6 +92,14 @@ class Recognition:
             c for c, (w, _, _) in zip(self.word_costs, self.words, strict=False) if w not in FUNCTION_WORDS
         ]
         return max(content or self.word_costs, default=float("inf"))
+
+    @property
+    def worst_prob(self) -> float:
+        """The lowest segment probability of a word that carries the command (as worst_cost)."""
+        content = [
+            p for p, (w, _, _) in zip(self.word_probs, self.words, strict=False) if w not in FUNCTION_WORDS
+        ]
+        return min(content or self.word_probs, default=1.0)
 
     def mean_cost(self, skip: int = 0) -> float:
         """Frame-weighted mean word cost, leaving out the first ``skip`` words (the wake word). Talk
@@ -106,6 +127,8 @@ class Recognition:
             "unexplained_speech": round(self.unexplained_speech, 3),
             "unexplained_phones": round(self.unexplained_phones, 3),
             "snr_db": round(self.snr_db, 1),
+            "word_probs": [round(p, 3) for p in self.word_probs],
+            "wake_spotted": None if self.wake_spotted is None else list(self.wake_spotted),
             "audio_s": round(self.audio_s, 3),
             "decode_ms": round(self.decode_s * 1000, 1),
         }
@@ -122,12 +145,18 @@ class PocketSphinxRecognizer:
         # few senones, the phone loop all), and a cost compared across searches meant little: a stop
         # reading "fitted better" than 23 of 132 commands heard right (fit voices, clean), 2 with it.
         self._decoder: Any = Decoder(
-            lm=None, samprate=RATE_HZ, bestpath=False, compallsen=True, loglevel="FATAL", **DECODER_OPTIONS
+            lm=None,
+            samprate=RATE_HZ,
+            bestpath=False,
+            compallsen=True,
+            loglevel="FATAL",
+            **DECODER_OPTIONS,
         )
         self._lock = threading.Lock()
         self._grammar: str | None = None
         self._stops: str | None = None
         self._rivals: str | None = None
+        self._wake_spotting: tuple[str, tuple[float, ...]] = ("", ())
         model = Path(get_model_path())
         # The phone loop: any sequence of phones, with the phone bigram that ships with pocketsphinx.
         self._decoder.add_allphone_file(PHONE_SEARCH, str(model / "en-us-phone.lm.bin"))
@@ -146,6 +175,19 @@ class PocketSphinxRecognizer:
             if rivals_jsgf is not None and rivals_jsgf != self._rivals:
                 self._decoder.add_jsgf_string(RIVALS_SEARCH, rivals_jsgf)
                 self._rivals = rivals_jsgf
+
+    def set_wake_spotting(self, wake_word: str, thresholds: tuple[float, ...]) -> None:
+        """Keyword spotting for ``wake_word`` at each threshold (one search each: pocketsphinx reads
+        the threshold when it builds the search); () turns it off."""
+        word = wake_word.strip().lower()
+        wanted = (word, tuple(sorted(set(thresholds))) if word else ())
+        with self._lock:
+            if wanted == self._wake_spotting:
+                return
+            for threshold in wanted[1]:
+                self._decoder.config["kws_threshold"] = threshold
+                self._decoder.add_keyphrase(f"{WAKE_SEARCH}_{threshold:g}", word)
+            self._wake_spotting = wanted
 
     def recognize(
         self,
@@ -177,10 +219,11 @@ class PocketSphinxRecognizer:
         speech = pcm[first * _FRAME : last * _FRAME].tobytes()
         started = time.perf_counter()
         with self._lock:
-            text, segments = self._decode(GRAMMAR_NAME, speech)
+            text, segments, probs = self._decode(GRAMMAR_NAME, speech)
             decodes = 1
             words = tuple((_base_word(w), a + first, b + first) for w, a, b, _ in segments if _is_word(w))
             heard = Recognition(
+                word_probs=tuple(p for (w, _, _, _), p in zip(segments, probs, strict=True) if _is_word(w)),
                 text=text,
                 words=words,
                 unexplained_speech=unexplained_speech(mask, [(a, b) for _, a, b in words]) if text else 0.0,
@@ -190,8 +233,19 @@ class PocketSphinxRecognizer:
                 frames=len(speech) // (2 * _FRAME),
                 snr_db=snr_db,
             )
+            wake, levels = self._wake_spotting
+            if levels and words and words[0][0] == wake:
+                # Only the start of the speech: the wake word comes first, and a short search is cheap.
+                start = speech[: round(WAKE_SPOT_S * RATE_HZ) * 2]
+                spotted = []
+                for threshold in levels:
+                    found, _, _ = self._decode(f"{WAKE_SEARCH}_{threshold:g}", start)
+                    decodes += 1
+                    if wake in found.split():
+                        spotted.append(threshold)
+                heard = replace(heard, wake_spotted=tuple(spotted))
             if text and (worth_scoring is None or worth_scoring(heard)):
-                _, phones = self._decode(PHONE_SEARCH, speech)
+                _, phones, _ = self._decode(PHONE_SEARCH, speech)
                 decodes += 1
                 heard = replace(
                     heard,
@@ -225,11 +279,14 @@ class PocketSphinxRecognizer:
 
     def _margin(self, search: str, speech: bytes, total: float, frames: int) -> tuple[str, float]:
         """Another search's reading of the speech and its per-frame cost above ``total``."""
-        text, segments = self._decode(search, speech)
+        text, segments, _ = self._decode(search, speech)
         return text, (sum(s[3] for s in segments) - total) / frames if text else float("inf")
 
-    def _decode(self, search: str, speech: bytes) -> tuple[str, list[tuple[str, int, int, float]]]:
-        """Text and segments (word, first frame, last frame, -log acoustic score) of one search."""
+    def _decode(
+        self, search: str, speech: bytes
+    ) -> tuple[str, list[tuple[str, int, int, float]], list[float]]:
+        """Text, segments (word, first frame, last frame, -log acoustic score) and each segment's
+        probability of one search."""
         self._decoder.activate_search(search)
         self._decoder.start_utt()
         # The binding holds the GIL for a whole call: one call per utterance (60-250 ms) froze the
@@ -238,11 +295,11 @@ class PocketSphinxRecognizer:
             self._decoder.process_raw(speech[start : start + _CHUNK_BYTES], False, False)
         self._decoder.end_utt()
         hyp = self._decoder.hyp()
+        found = list(self._decoder.seg() or [])
         segments = [
-            (str(s.word), int(s.start_frame), int(s.end_frame), _cost(float(s.ascore)))
-            for s in (self._decoder.seg() or [])
+            (str(s.word), int(s.start_frame), int(s.end_frame), _cost(float(s.ascore))) for s in found
         ]
-        return (hyp.hypstr.strip() if hyp is not None else ""), segments
+        return (hyp.hypstr.strip() if hyp is not None else ""), segments, [float(s.prob) for s in found]
 
 
 _FRAME = round(RATE_HZ * FRAME_S)

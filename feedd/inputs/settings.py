@@ -300,6 +300,23 @@ class SpeechConfig(BaseModel):
         "alarmed does not say 'robot' first. Talk forced into a stop costs more. 0: a stop needs the "
         "wake word too. Fitted by bench/bench_speech.py --fit.",
     )
+    wake_kws_threshold: float = Field(
+        default=0.0,
+        ge=0.0,
+        lt=1.0,
+        description="pocketsphinx keyword spotting for the wake word: above 0, the first "
+        "1.2 s of speech is also searched for the wake word alone at this detection threshold (1e-30: "
+        "looser, 1e-10: stricter), and a command needs it found there besides passing max_wake_cost. "
+        "0: off. Fitted by bench/bench_speech.py --fit (docs/inputs.md gives the measurement).",
+    )
+    min_word_prob: float = Field(
+        default=0.0,
+        ge=0.0,
+        le=1.0,
+        description="the decoder's own per-word probability (pocketsphinx segment prob) that every "
+        "word carrying the command must reach, besides the costs; 0: off. Fitted by "
+        "bench/bench_speech.py --fit.",
+    )
     confirm_motion: bool = Field(
         default=True,
         description="A spoken command that starts a motion (go, feed, give, drink, open, resume) is read "

@@ -162,6 +162,8 @@ class SpeechInput:
         self._pending: PendingMotion | None = None
         self._expiry: asyncio.TimerHandle | None = None
         self._voices: set[asyncio.subprocess.Process] = set()
+        # Keyword-spotting thresholds searched besides wake_kws_threshold: the fit records them all.
+        self.spot_thresholds: tuple[float, ...] = ()
 
     # -- lifecycle -----------------------------------------------------------------------------------
 
@@ -490,6 +492,15 @@ class SpeechInput:
             return ("unexplained_speech", f"I am not sure I heard '{text}': please say it again")
         if has_wake and costs and costs[0] > limits.max_wake_cost:
             return ("no_wake_word", f"I did not hear '{wake}' clearly (cost {costs[0]:.1f})")
+        spot = limits.wake_kws_threshold
+        if has_wake and spot > 0 and not any(t >= spot for t in recognition.wake_spotted or ()):
+            return ("no_wake_word", f"I did not hear '{wake}' clearly (keyword spotting)")
+        if limits.min_word_prob > 0 and recognition.worst_prob < limits.min_word_prob:
+            return (
+                "unsure",
+                f"I am not sure I heard '{text}' (word probability {recognition.worst_prob:.2f}): "
+                "say it again",
+            )
         if recognition.worst_cost > limits.max_word_cost or (
             recognition.mean_cost(skip=1 if has_wake else 0) > limits.max_mean_cost
         ):
@@ -550,6 +561,8 @@ class SpeechInput:
             build_stop_grammar(recognizer.known_word, wake_word=wake),
             build_stop_grammar(recognizer.known_word, wake_word=wake, with_no=True),
         )
+        spot = self._config.wake_kws_threshold
+        recognizer.set_wake_spotting(wake, (*self.spot_thresholds, *((spot,) if spot > 0 else ())))
 
         def worth_scoring(heard: Recognition) -> bool:
             # The loud frames the words leave out need no phone loop: refuse before it.

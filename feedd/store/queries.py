@@ -68,6 +68,11 @@ def _opt_bool(value: Any) -> bool | None:
     return None if value is None else bool(value)
 
 
+def _opt_str(value: Any) -> str | None:
+    """A text column that may be missing or empty (a flow with one bowl may send "")."""
+    return str(value) if value not in (None, "") else None
+
+
 def _summary(row: sqlite3.Row) -> MealSummary:
     return MealSummary(
         id=row["id"],
@@ -116,6 +121,9 @@ def get_meal(conn: sqlite3.Connection, meal_id: str) -> Meal:
             duration_s=b["duration_s"],
             stamp=b["stamp"],
             wall_time=b["wall_time"],
+            # Columns the generic result path added when a bite first carried them (absent before).
+            food=_opt_str(b.get("food")),
+            bowl=_opt_str(b.get("bowl")),
         )
         for b in bite_rows
     )
@@ -132,6 +140,8 @@ def get_meal(conn: sqlite3.Connection, meal_id: str) -> Meal:
             path_length_m=s["path_length_m"],
             stamp=s["stamp"],
             wall_time=s["wall_time"],
+            food=_opt_str(s.get("food")),
+            bowl=_opt_str(s.get("bowl")),
         )
         for s in scoop_rows
     )

@@ -70,6 +70,9 @@ class ScoopRecord(_Record):
     path_length_m: float | None
     stamp: float | None
     wall_time: float
+    # What the bowl held and which bowl it was (a meal may scoop from several); None in an older log.
+    food: str | None = None
+    bowl: str | None = None
 
 
 @dataclass(frozen=True)
@@ -86,6 +89,8 @@ class BiteRecord(_Record):
     duration_s: float | None
     stamp: float | None
     wall_time: float
+    food: str | None = None  # as ScoopRecord: the bowl the bite came from
+    bowl: str | None = None
 
 
 @dataclass(frozen=True)
