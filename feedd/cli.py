@@ -516,7 +516,11 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=1)
     demo.add_argument("--realtime", action="store_true", help="pace the sim to wall-clock time")
     demo.add_argument("--json", action="store_true", help="print the summary as JSON")
-    demo.add_argument("--head-motion", choices=["still", "drift", "look_around", "lean_in"], default=None)
+    demo.add_argument(
+        "--head-motion",
+        choices=["still", "drift", "look_around", "lean_in", "nod", "turn_away"],
+        default=None,
+    )
     demo.add_argument("--autonomy", choices=["step", "bite", "auto"], default=None)
     demo.add_argument("--config", default=None)
     demo.add_argument("--data-dir", default=None)

@@ -419,8 +419,60 @@ class SpoonVisionConfig(Strict):
     check_frames: int = Field(3, ge=1, le=20, description="Spoon frames whose median decides one check.")
 
 
+class MouthTrackerConfig(Strict):
+    """The mouth track (feedd.vision.mouth_tracker): a constant-velocity Kalman filter of the scene
+    camera's mouth, predicted forward to each control tick so the spoon aims where the mouth is."""
+
+    measurement_std_m: float = Field(
+        0.004,
+        gt=0.0,
+        le=0.05,
+        description="Per-axis std of one mouth measurement, m (pixel and depth jitter).",
+    )
+    acceleration_std_mps2: float = Field(
+        0.3,
+        gt=0.0,
+        le=20.0,
+        description="Per-axis std of the head's acceleration, m/s^2: larger follows a lean sooner, "
+        "smaller smooths more (a lean toward the spoon peaks near 0.4 m/s^2; 0.3 had the smallest worst "
+        "error at arrival of 0.1-3 on sim seeds 1-2: bench/bench_tracking.py --try).",
+    )
+    gate_sigma: float = Field(
+        4.0,
+        ge=2.0,
+        le=20.0,
+        description="A mouth farther than this many std from the prediction is an outlier and does not "
+        "move the spoon (4: 0.1 % of good measurements).",
+    )
+    gate_min_m: float = Field(
+        0.03, ge=0.0, le=0.2, description="An outlier is also at least this far from the prediction, m."
+    )
+    gate_max_m: float = Field(
+        0.06,
+        ge=0.0,
+        le=0.5,
+        description="A mouth farther than this from the prediction is always an outlier, m: a jump that "
+        "large is taken only when a second frame agrees with it.",
+    )
+    max_extrapolation_s: float = Field(
+        0.35,
+        ge=0.0,
+        le=1.0,
+        description="The mouth is moved along its velocity for at most this long past its last frame, s: "
+        "with the face lost it holds instead of sailing on.",
+    )
+    lead_s: float = Field(
+        0.0,
+        ge=0.0,
+        le=0.5,
+        description="The approach aims where the mouth will be this long after the tick, s (0: at the "
+        "tick; the motion reaches a moving goal within the tick it is computed for).",
+    )
+
+
 class VisionConfig(Strict):
     spoon: SpoonVisionConfig = SpoonVisionConfig()
+    mouth_tracker: MouthTrackerConfig = MouthTrackerConfig()
     scene_rate_hz: float = Field(
         5.0, ge=0.0, le=60.0, description="Scene camera rate while tracking the mouth, Hz."
     )

@@ -117,6 +117,66 @@ class LeaningInHead:
         return HeadOffset(self._direction * self._distance * smooth, pitch=math.radians(6.0) * smooth)
 
 
+def _bump(elapsed: float, ramp: float, hold: float) -> float:
+    """0 -> 1 over ``ramp`` s (half-cosine, no jerk at the ends), 1 for ``hold`` s, back to 0 over ``ramp``;
+    0 outside."""
+    length = 2 * ramp + hold
+    if not 0.0 <= elapsed <= length:
+        return 0.0
+    up = min(elapsed, length - elapsed, ramp) / ramp
+    return 0.5 - 0.5 * math.cos(math.pi * up)
+
+
+class NoddingHead:
+    """Now and then nods: two or three nods down and up (the face tips down 12-18 degrees), then still."""
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        self._rng = rng
+        self._start = float(rng.uniform(1.0, 4.0))
+        self._new_burst()
+
+    def _new_burst(self) -> None:
+        self._nods = int(self._rng.integers(2, 4))
+        self._period = float(self._rng.uniform(1.0, 1.6))  # s per nod
+        self._amplitude = math.radians(float(self._rng.uniform(12.0, 18.0)))
+
+    def offset(self, t: float, spoon_position: FloatArray) -> HeadOffset:
+        elapsed = t - self._start
+        if elapsed > self._nods * self._period:
+            self._start = t + float(self._rng.uniform(3.0, 6.0))
+            self._new_burst()
+            return HeadOffset(np.zeros(3))
+        if elapsed < 0:
+            return HeadOffset(np.zeros(3))
+        down = 0.5 - 0.5 * math.cos(2 * math.pi * elapsed / self._period)  # 0 -> 1 -> 0 each nod
+        return HeadOffset(np.zeros(3), pitch=self._amplitude * down)
+
+
+class TurningAwayHead:
+    """Now and then turns away (50-70 degrees, to one side: the face leaves the camera's view), stays
+    turned for a moment, and turns back."""
+
+    _RAMP = 0.8  # s
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        self._rng = rng
+        self._start = float(rng.uniform(2.0, 5.0))
+        self._new_turn()
+
+    def _new_turn(self) -> None:
+        self._hold = float(self._rng.uniform(1.0, 2.0))
+        side = 1.0 if self._rng.random() < 0.5 else -1.0
+        self._yaw = side * math.radians(float(self._rng.uniform(50.0, 70.0)))
+
+    def offset(self, t: float, spoon_position: FloatArray) -> HeadOffset:
+        elapsed = t - self._start
+        if elapsed > 2 * self._RAMP + self._hold:
+            self._start = t + float(self._rng.uniform(4.0, 8.0))
+            self._new_turn()
+            return HeadOffset(np.zeros(3))
+        return HeadOffset(np.zeros(3), yaw=self._yaw * _bump(elapsed, self._RAMP, self._hold))
+
+
 def head_motion(kind: HeadMotionKind, rng: np.random.Generator) -> HeadMotion:
     if kind == "drift":
         return DriftingHead(rng)
@@ -124,6 +184,13 @@ def head_motion(kind: HeadMotionKind, rng: np.random.Generator) -> HeadMotion:
         return LookingAroundHead(rng)
     if kind == "lean_in":
         return LeaningInHead(rng)
+    # "nod" and "turn_away" are not in sim.settings.HeadMotionKind yet (that file is not this change's):
+    # compared as plain strings until they are added there.
+    name: str = kind
+    if name == "nod":
+        return NoddingHead(rng)
+    if name == "turn_away":
+        return TurningAwayHead(rng)
     return StillHead()
 
 

@@ -2,7 +2,8 @@
 vision off the loop.
 
 The control loop never waits on a camera: each tick it hands a new scene frame (one at a time) to the
-mouth finder in a thread, and motions read the latest estimate and its age. A scene camera that
+mouth finder in a thread, and motions read the latest estimate, predicted along the mouth's track to
+the tick (feedd.vision.mouth_tracker), and the age of its frame. A scene camera that
 repeats one image while the arm moves in its view is frozen: its frames are not fed to the tracker,
 so the estimate ages and whatever tracks the mouth holds, then backs off.
 
@@ -30,7 +31,8 @@ from feedd.drivers.protocol import Driver, DriverError, FloatArray, Frame, Kinem
 from feedd.events import EventBus, EventKind
 from feedd.runtime.timers import ClockTimers
 from feedd.scene.table import SceneObject, SceneTable
-from feedd.vision.mouth import MouthEstimate, MouthFinder
+from feedd.vision.mouth import MouthEstimate, MouthFinder, MouthFinderParams
+from feedd.vision.mouth_tracker import MouthTrackerParams
 from feedd.vision.objects import Segmentation, segment_objects
 
 log = logging.getLogger(__name__)
@@ -47,6 +49,19 @@ def _frame_digest(frame: Frame) -> bytes:
     if frame.depth is not None:
         h.update(frame.depth.tobytes())
     return h.digest()
+
+
+def tracker_params(config: Config) -> MouthTrackerParams:
+    """The mouth track's parameters from ``vision.mouth_tracker`` (the rest keep their defaults)."""
+    c = config.vision.mouth_tracker
+    return MouthTrackerParams(
+        measurement_std_m=c.measurement_std_m,
+        acceleration_std_mps2=c.acceleration_std_mps2,
+        gate_sigma=c.gate_sigma,
+        gate_min_m=c.gate_min_m,
+        gate_max_m=c.gate_max_m,
+        max_extrapolation_s=c.max_extrapolation_s,
+    )
 
 
 class Perception:
@@ -68,7 +83,7 @@ class Perception:
         self.kin: KinematicModel = driver.arm.kinematics
         self._off_loop = off_loop
         self._report_fault = report_fault
-        self.mouth_finder = MouthFinder()
+        self.mouth_finder = MouthFinder(MouthFinderParams(tracking=tracker_params(config)))
         self.scene_frozen = False
         self._scene_digest: bytes | None = None
         self._scene_still_tool: FloatArray | None = None
@@ -206,14 +221,20 @@ class Perception:
             EventKind.PERCEPTION,
             sensor="scene",
             found=estimate is not None,
+            outlier=estimate is not None and estimate.outlier,
             mouth=None if estimate is None else [round(float(v), 4) for v in estimate.position],
             method=None if estimate is None else estimate.method,
             frame_stamp=frame.stamp,
         )
 
     def mouth_estimate(self) -> tuple[MouthEstimate | None, float]:
-        """The latest mouth estimate and its age in seconds (inf when there is none)."""
-        found = self.mouth_finder.latest(self.clock.now(), max_age=math.inf)
+        """The mouth now: the latest estimate predicted along its track to this clock time (plus the
+        configured lead), and the age in seconds of the frame it came from (inf when there is none).
+        The age, not the prediction, decides staleness: callers keep their max-age rules."""
+        now = self.clock.now()
+        found = self.mouth_finder.predicted(
+            now, max_age=math.inf, lead=self.config.vision.mouth_tracker.lead_s
+        )
         return found if found is not None else (None, math.inf)
 
     def face_point(self, _now: float) -> FloatArray | None:

@@ -1,11 +1,14 @@
 """The mouth tracker the controller reads during an approach.
 
-``update`` runs off the event loop (face detection takes tens of ms); ``latest`` is what the control loop
-calls every tick, and it answers with the estimate's age so no motion ever uses a stale mouth.
+``update`` runs off the event loop (face detection takes tens of ms) and folds each frame's mouth into a
+constant-velocity track (mouth_tracker.py); ``predicted`` is what the control loop calls every tick: the
+track moved forward to that tick, with the age of its last measurement so no motion ever uses a stale
+mouth. ``latest`` is the estimate as of its frame.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from dataclasses import dataclass, field
 from typing import Any
@@ -25,14 +28,14 @@ from feedd.vision.mouth_depth import (
     measure_mouth,
     mouth_offset,
 )
-from feedd.vision.track_filter import AlphaBetaFilter, AlphaBetaParams
+from feedd.vision.mouth_tracker import MouthTracker, MouthTrackerParams
 
 
 @dataclass(frozen=True)
 class MouthFinderParams:
     face: FaceDetectionParams = field(default_factory=FaceDetectionParams)
     depth: MouthDepthParams = field(default_factory=MouthDepthParams)
-    smoothing: AlphaBetaParams = field(default_factory=AlphaBetaParams)
+    tracking: MouthTrackerParams = field(default_factory=MouthTrackerParams)
     # Older than this, ``latest`` answers None: at the 6 cm/s near the mouth, 0.5 s is 3 cm of travel
     # toward a mouth that may have moved.
     max_age: float = 0.5  # s
@@ -48,9 +51,9 @@ class MouthFinderParams:
 
 @dataclass(frozen=True, eq=False)
 class MouthEstimate:
-    position: FloatArray  # base frame, smoothed (m)
+    position: FloatArray  # base frame, tracked (m): at ``stamp``, or at ``predicted_for`` when predicted
     measured_position: FloatArray  # base frame, this frame alone (m)
-    velocity: FloatArray  # base frame (m/s), from the smoothing
+    velocity: FloatArray  # base frame (m/s), from the track
     pixel: Pixel  # in the frame it came from
     face: FaceBox
     stamp: float  # the frame's clock time
@@ -58,6 +61,9 @@ class MouthEstimate:
     confidence: float  # 0..1
     depth: float  # of the measured mouth along the optical axis (m)
     sequence: int = 0
+    predicted_for: float | None = None  # clock time ``position`` was predicted to; None: the frame's
+    position_std: float = 0.0  # per-axis std of ``position`` from the track (m)
+    outlier: bool = False  # this frame's mouth was too far from the track: not folded in
 
     def as_event_data(self) -> dict[str, Any]:
         return {
@@ -69,6 +75,7 @@ class MouthEstimate:
             "method": self.method.value,
             "confidence": self.confidence,
             "depth": self.depth,
+            "predicted_for": self.predicted_for,
         }
 
 
@@ -81,7 +88,7 @@ class MouthFinder:
     def __init__(self, params: MouthFinderParams | None = None, *, mouth_offset: float | None = None) -> None:
         self.params = params or MouthFinderParams()
         self._lock = threading.Lock()
-        self._filter = AlphaBetaFilter(self.params.smoothing)
+        self._track = MouthTracker(self.params.tracking)
         self._latest: MouthEstimate | None = None
         self._offset = mouth_offset
         self._offset_fixed = mouth_offset is not None
@@ -96,7 +103,7 @@ class MouthFinder:
     def reset(self, *, forget_offset: bool = False) -> None:
         """Forget the track (a new approach); ``forget_offset`` also for a new person."""
         with self._lock:
-            self._filter.reset()
+            self._track.reset()
             self._latest = None
             if forget_offset:
                 self._offset = None
@@ -131,7 +138,9 @@ class MouthFinder:
         return offset
 
     def update(self, frame: Frame) -> MouthEstimate | None:
-        """Find the mouth in ``frame``; None (and the previous estimate kept, ageing) if there is no face."""
+        """Find the mouth in ``frame``; None (and the previous estimate kept, ageing) if there is no face.
+        A mouth the track gated out as an outlier comes back with ``outlier`` set, the track's own
+        position and no confidence, and does not replace the estimate ``latest`` and ``predicted`` give."""
         depth = self._require_depth(frame)
         faces = detect_faces(frame.rgb, self.params.face)
         if not faces:
@@ -144,20 +153,23 @@ class MouthFinder:
         self._learn_offset(measurement)
         measured = camera_to_base(measurement.position_in_camera, frame.camera_pose)
         with self._lock:
-            position, velocity = self._filter.update(measured, frame.stamp)
+            update = self._track.update(measured, frame.stamp)
             estimate = MouthEstimate(
-                position=position,
+                position=update.position,
                 measured_position=measured,
-                velocity=velocity,
+                velocity=update.velocity,
                 pixel=measurement.pixel,
                 face=face,
                 stamp=frame.stamp,
                 method=measurement.method,
-                confidence=self._confidence(face, measurement),
+                confidence=self._confidence(face, measurement) if update.accepted else 0.0,
                 depth=float(measurement.position_in_camera[2]),
                 sequence=frame.sequence,
+                outlier=not update.accepted,
             )
-            if self._latest is None or estimate.stamp >= self._latest.stamp:
+            # An outlier is reported but never becomes the estimate the spoon follows: the track holds
+            # (and ages) until a frame agrees with it or with the track.
+            if update.accepted and (self._latest is None or estimate.stamp >= self._latest.stamp):
                 self._latest = estimate
         return estimate
 
@@ -172,6 +184,31 @@ class MouthFinder:
         if age > limit:
             return None
         return estimate, age
+
+    def predicted(
+        self, now: float, max_age: float | None = None, lead: float = 0.0
+    ) -> tuple[MouthEstimate, float] | None:
+        """The newest estimate moved along the track to clock time ``now + lead`` (where the mouth is
+        then, not where it was in its frame), and the age (s) of its frame at ``now``; its confidence
+        falls with that age. None if there is none, or it is older than ``max_age``."""
+        limit = self.params.max_age if max_age is None else max_age
+        with self._lock:
+            estimate = self._latest
+            prediction = self._track.predict(now, lead) if estimate is not None else None
+        if estimate is None or prediction is None:
+            return None
+        age = max(0.0, now - estimate.stamp)
+        if age > limit:
+            return None
+        moved = dataclasses.replace(
+            estimate,
+            position=prediction.position,
+            velocity=prediction.velocity,
+            confidence=estimate.confidence * prediction.confidence,
+            predicted_for=now + lead,
+            position_std=prediction.position_std_m,
+        )
+        return moved, age
 
     def fresh(self, now: float, max_age: float | None = None) -> MouthEstimate:
         """The newest estimate, or SafetyFault if there is none young enough to move on."""
@@ -195,7 +232,7 @@ class MouthFinder:
     def _choose(self, faces: list[FaceBox], frame: Frame) -> FaceBox:
         """The face nearest the tracked mouth (projected into this frame), else the largest one."""
         with self._lock:
-            previous = self._latest if self._filter.initialised else None
+            previous = self._latest if self._track.initialised else None
         if previous is None or len(faces) == 1:
             return faces[0]
         in_camera = base_to_camera(previous.position, frame.camera_pose)
@@ -215,8 +252,8 @@ class MouthFinder:
         if measurement.verified:
             return False
         with self._lock:
-            previous = self._latest if self._filter.initialised else None
-        if previous is None or frame.stamp - previous.stamp > self.params.smoothing.reset_after:
+            previous = self._latest if self._track.initialised else None
+        if previous is None or frame.stamp - previous.stamp > self.params.tracking.reset_after_s:
             return False
         tracked_depth = float(base_to_camera(previous.position, frame.camera_pose)[2])
         return float(measurement.position_in_camera[2]) < tracked_depth - self.params.depth.occlusion_margin
