@@ -47,6 +47,8 @@ _MAX_BRAKE_S = 0.06  # then hold: a zero-velocity command alone let the arm cree
 # franky-sim's velocity servo leaves a steady creep of about 0.01 rad/s on the wrist (a pure velocity
 # loop needs a velocity error to push back); 30/s cancels it within 0.3 mrad of the rest position.
 _HOLD_GAIN = 30.0  # 1/s
+# A target later than this after the previous one starts a new stream (its step is taken in one cycle).
+_MAX_COMMAND_GAP_S = 0.1
 _TRACKING_GAIN = 8.0  # 1/s: the pull of the velocity command toward the setpoint
 _OVERSPEED = 1.5  # a measured joint speed above this x the limit: something else moves the arm
 _BOX_SLACK = 0.02  # rad: measured beyond the box by more than this while enabled is a fault
@@ -174,6 +176,12 @@ class ControlThread:
         self._setpoint = q.copy()
         self._brake_cycles = 0
         self.target = q.copy()
+        # The setpoint walks to each new target at the speed that spreads the step over the time until
+        # the next one (the controller's command period), not in one cycle: a one-cycle velocity spike
+        # was smoothed away by the robot's acceleration limits and the arm followed at 10-17 % of the
+        # planned speed (feedd commands a 60 Hz target one tick ahead; this thread runs at 100 Hz).
+        self._walk_speed = np.full(len(q), np.inf)
+        self._last_target_wall: float | None = None
         self.halted = True  # never enabled yet: refuse commands like a halted arm
         self.fault: str | None = None
         self.disconnected: str | None = None
@@ -214,6 +222,12 @@ class ControlThread:
 
     def set_target(self, q: FloatArray) -> None:
         with self.lock:
+            now = self._wall()
+            last, self._last_target_wall = self._last_target_wall, now
+            # The gap to the previous target, at least one control cycle; after a pause (or at first)
+            # one cycle, the old behaviour.
+            gap = now - last if last is not None and now - last < _MAX_COMMAND_GAP_S else self._period
+            self._walk_speed = np.abs(q - self._setpoint) / max(gap, self._period)
             self.target = q
 
     def enable(self) -> None:
@@ -221,6 +235,8 @@ class ControlThread:
         with self.lock:
             self._setpoint = self.state.positions.copy()
             self.target = self._setpoint.copy()
+            self._walk_speed = np.full(len(self._setpoint), np.inf)
+            self._last_target_wall = None
             self.watchdog_tripped = None
             self.fault = None
             self.last_feed = self._wall()
@@ -261,7 +277,9 @@ class ControlThread:
         self._brake_cycles = 0
         dt = self._period
         vmax = self._limits.max_velocity
-        step = np.clip(target - self._setpoint, -vmax * dt, vmax * dt)
+        with self.lock:
+            walk = np.minimum(self._walk_speed, vmax) * dt
+        step = np.clip(target - self._setpoint, -walk, walk)
         self._setpoint = self._setpoint + step
         velocity = np.clip(step / dt + _TRACKING_GAIN * (self._setpoint - q), -vmax, vmax)
         if self.halted:  # a halt that came while computing wins
