@@ -115,10 +115,11 @@ async def sim_samples(food: str, count: int, scoops: int, seed: int) -> list[tup
     from bench.fit_spoon import check_poses
     from feedd.config import load_config
     from feedd.drivers.protocol import DriverOptions
+    from feedd.motion.scoop import load_scoop_demo
     from sim import operations
     from sim.cameras import CameraSpec
     from sim.driver import create_driver
-    from sim.scoop_demo import load_demo, move_to_pose, replay_demo
+    from sim.scoop_demo import move_to_pose, replay_demo
     from sim.spoon_dataset import (
         CollectionPlan,
         SpoonCollector,
@@ -158,7 +159,7 @@ async def sim_samples(food: str, count: int, scoops: int, seed: int) -> list[tup
                 await shot("placed")
             finally:
                 await engine.run(put_back, loan)
-        demo = load_demo()
+        demo = load_scoop_demo()
         for _ in range(scoops):
             await replay_demo(driver, demo, scoop_point(poses, rng), slowdown=5.0)
             await move_to_pose(driver, poses.above_bowl, 1.0)

@@ -19,10 +19,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from feedd.drivers.protocol import DriverOptions
+from feedd.motion.scoop import load_scoop_demo
 from sim import operations
 from sim.driver import create_driver, sim_handle
 from sim.record_scoop_demo import bowl_scoop_point
-from sim.scoop_demo import load_demo, replay_demo
+from sim.scoop_demo import replay_demo
 
 TICK = 0.02  # s, a 50 Hz control ticker
 
@@ -62,7 +63,7 @@ async def main() -> None:
     watcher = asyncio.create_task(_loop_stalls(stop, gaps))
     scoop_point = await bowl_scoop_point(engine)
     sim_before, started = driver.clock.now(), time.perf_counter()
-    await replay_demo(driver, load_demo(), scoop_point, slowdown=5.0, tick=TICK)
+    await replay_demo(driver, load_scoop_demo(), scoop_point, slowdown=5.0, tick=TICK)
     scoop_wall, scoop_sim = time.perf_counter() - started, driver.clock.now() - sim_before
     stop.set()
     await watcher

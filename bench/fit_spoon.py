@@ -30,6 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from feedd.config import PosesConfig, load_config
 from feedd.drivers.protocol import DriverOptions, FloatArray
 from feedd.motion.delivery import DeliveryGeometry, pose_in_front
+from feedd.motion.rotations import pose_matrix
 from feedd.vision.spoon import (
     SpoonCalibrationParams,
     calibrate_spoon,
@@ -44,7 +45,6 @@ from feedd.vision.spoon_models import (
     fit_linear_svm,
     fit_logistic,
 )
-from sim import world
 from sim.driver import create_driver
 from sim.spoon_dataset import (
     CollectionPlan,
@@ -75,13 +75,13 @@ def check_poses(config_poses: PosesConfig, distance_to_mouth: float) -> SpoonPos
         DeliveryGeometry(distance_to_mouth=distance_to_mouth),
     )
     return SpoonPoses(
-        calibration=world.pose_matrix(
+        calibration=pose_matrix(
             np.array(config_poses.spoon_calibration), np.array(config_poses.spoon_calibration_quaternion)
         ),
-        above_bowl=world.pose_matrix(
+        above_bowl=pose_matrix(
             np.array(config_poses.above_bowl), np.array(config_poses.above_bowl_quaternion)
         ),
-        mouth=world.pose_matrix(position, quaternion),
+        mouth=pose_matrix(position, quaternion),
         scoop_centre=np.array(config_poses.bowl_scoop_center),
         scoop_rectangle=config_poses.scoop_rectangle_m,
         scoop_yaw=config_poses.scoop_rectangle_yaw_rad,

@@ -305,7 +305,7 @@ class BowlPoses(Strict):
         return self
 
 
-# The sim's second bowl (python -m sim.world prints it).
+# The sim's second bowl (python -m sim.taught_poses prints it).
 SIM_SECOND_BOWL = BowlPoses(
     name="bowl of peas",
     food="peas",
@@ -322,7 +322,8 @@ SIM_SECOND_BOWL = BowlPoses(
 class PosesConfig(Strict):
     """Taught positions in the base frame (Obi's Teach button): where things are on this table.
 
-    The defaults are the sim's table (``python -m sim.world`` prints them); a real table is taught anew.
+    The defaults are the sim's table (``python -m sim.taught_poses`` prints them); a real table is taught
+    anew.
     """
 
     home_joints: tuple[float, ...] = Field(

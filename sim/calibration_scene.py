@@ -42,7 +42,7 @@ from feedd.vision.calibration import (
 from sim import world
 from sim.assets import robot_urdf
 from sim.cameras import CameraSpec, render
-from sim.food import create_table
+from sim.furniture import create_table
 from sim.ik import UnreachablePose, solve_pose
 from sim.kinematics import FINGER_MAX_OPENING, describe_arm, link_pose, shared_kinematics
 

@@ -30,6 +30,7 @@ import numpy.typing as npt
 import pybullet as pb
 
 from feedd.drivers.protocol import FloatArray
+from feedd.motion.rotations import yaw_quat
 from sim import world
 from sim.food import FoodProfile, _grain_visual
 from sim.tools import CUP_HEIGHT, CUP_OUTER_RADIUS
@@ -87,7 +88,7 @@ def _shapes(client: int) -> tuple[int, int]:
         types.append(pb.GEOM_BOX)
         halves.append([CUP_WALL / 2, half_width, CUP_HEIGHT / 2])
         positions.append([mid * math.cos(angle), mid * math.sin(angle), CUP_HEIGHT / 2])
-        orientations.append(list(world.yaw_quaternion(angle)))
+        orientations.append(list(yaw_quat(angle)))
     radii = [CUP_OUTER_RADIUS] + [0.0] * _WALL_SEGMENTS
     lengths = [CUP_FLOOR] + [0.0] * _WALL_SEGMENTS
     collision = pb.createCollisionShapeArray(

@@ -31,6 +31,7 @@ from sim.kinematics import shared_kinematics
 from sim.objects import ObjectTruth
 from sim.scene import TruthSnapshot
 from sim.settings import parse_settings
+from sim.taught_poses import taught_poses
 from sim.tools import spoon_holder_pose, tool_frames
 
 DRIVER_NAME = "pybullet"
@@ -94,8 +95,6 @@ class SimTruth:
 
 @functools.lru_cache(maxsize=1)
 def home_joints() -> tuple[float, ...]:
-    from sim.world import taught_poses
-
     return tuple(float(v) for v in taught_poses().home_joints)
 
 

@@ -1,7 +1,8 @@
-"""The bowl and the food in it: small rigid sphere grains, and the ground truth of where they are.
+"""The food in a bowl: small rigid sphere grains, and the ground truth of where they are.
 
-Grain tuning follows DESIGN.md ("Measured on this kind of machine"): a 1 mm contact breaking
-threshold, maximal coordinates, 10 solver iterations and no rolling friction. Grains touching each
+The bowl itself and the physics settings are sim/furniture.py's. Grain tuning follows DESIGN.md
+("Measured on this kind of machine"): a 1 mm contact breaking threshold, maximal coordinates,
+10 solver iterations and no rolling friction. Grains touching each
 other form one simulation island that Bullet never puts to sleep on its own (some grain always
 jitters), so the food forces the bowl's grains to sleep once they have been still for a while and
 the spoon is away; the spoon wakes them by touching them. Sleeping grains cost almost nothing.
@@ -14,7 +15,6 @@ from __future__ import annotations
 
 import math
 import threading
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 
 from feedd.drivers.protocol import FloatArray
 from sim import world
+from sim.furniture import bowl_inner_height, configure_physics, create_bowl, create_table
 from sim.spoon import BOWL_REGION_LOWER, BOWL_REGION_UPPER
 
 
@@ -83,101 +84,6 @@ FOOD_PROFILES: dict[str, FoodProfile] = {
 _SLEEP_CHECK_PERIOD = 0.25  # s of sim time
 _STILL_SPEED = 0.01  # m/s
 _STILL_CHECKS = 2  # consecutive still checks before the bowl's grains are put to sleep
-
-
-def bowl_cap_radius(bowl: world.BowlGeometry = world.FEEDING_BOWL) -> float:
-    """Radius of the sphere whose cap is the bowl's inner surface."""
-    return (bowl.inner_radius**2 + bowl.depth**2) / (2 * bowl.depth)
-
-
-def bowl_inner_height(
-    r: FloatArray | float, bowl: world.BowlGeometry = world.FEEDING_BOWL
-) -> FloatArray | float:
-    """Height of the bowl's inner surface above the table at radius ``r`` from its axis."""
-    sphere = bowl_cap_radius(bowl)
-    return bowl.floor + sphere - np.sqrt(sphere**2 - np.minimum(r, bowl.inner_radius) ** 2)
-
-
-def bowl_mesh(segments: int = 32, rings: int = 10) -> tuple[list[list[float]], list[int]]:
-    """Vertices and triangle indices of the bowl (origin at the bowl's axis on the table): an inner
-    and an outer spherical cap joined by a flat rim. Two skins so a grain cannot pass through."""
-    sphere = bowl_cap_radius()
-    top = math.asin(world.BOWL_INNER_RADIUS / sphere)
-    inner: list[list[float]] = []
-    outer: list[list[float]] = []
-    for i in range(rings + 1):
-        polar = top * i / rings
-        for j in range(segments):
-            azimuth = 2 * math.pi * j / segments
-            c, s = math.cos(azimuth), math.sin(azimuth)
-            for radius, target in ((sphere, inner), (sphere + world.BOWL_WALL, outer)):
-                r = radius * math.sin(polar)
-                z = world.BOWL_FLOOR + sphere - radius * math.cos(polar)
-                target.append([r * c, r * s, z])
-    vertices = inner + outer
-    offset = len(inner)
-    indices: list[int] = []
-
-    def quad(a: int, b: int, c: int, d: int) -> None:
-        indices.extend([a, b, c, a, c, d])
-
-    for i in range(rings):
-        for j in range(segments):
-            a, b = i * segments + j, i * segments + (j + 1) % segments
-            c, d = b + segments, a + segments
-            quad(a, b, c, d)
-            quad(offset + a, offset + d, offset + c, offset + b)
-    rim = rings * segments
-    for j in range(segments):
-        a, b = rim + j, rim + (j + 1) % segments
-        quad(a, offset + a, offset + b, b)
-    return vertices, indices
-
-
-def create_bowl(
-    client: int,
-    *,
-    position: Sequence[float] | None = None,
-    scale: float = 1.0,
-    rgba: Sequence[float] = world.BOWL_RGBA,
-) -> int:
-    """The concave bowl as a static mesh: the feeding bowl by default, or a scaled one elsewhere."""
-    vertices, indices = bowl_mesh()
-    if scale != 1.0:
-        vertices = (np.asarray(vertices) * scale).tolist()
-    collision = pb.createCollisionShape(
-        pb.GEOM_MESH,
-        vertices=vertices,
-        indices=indices,
-        flags=pb.GEOM_FORCE_CONCAVE_TRIMESH,
-        physicsClientId=client,
-    )
-    visual = pb.createVisualShape(
-        pb.GEOM_MESH, vertices=vertices, indices=indices, rgbaColor=list(rgba), physicsClientId=client
-    )
-    # Maximal coordinates: a static rigid body does not join the grains' simulation island,
-    # a static multibody would keep it awake.
-    return pb.createMultiBody(
-        0,
-        collision,
-        visual,
-        basePosition=list(position) if position is not None else world.BOWL_CENTRE.tolist(),
-        useMaximalCoordinates=True,
-        physicsClientId=client,
-    )
-
-
-def create_table(client: int) -> int:
-    (x0, x1), (y0, y1) = world.TABLE_X_RANGE, world.TABLE_Y_RANGE
-    half = [(x1 - x0) / 2, (y1 - y0) / 2, world.TABLE_THICKNESS / 2]
-    centre = [(x0 + x1) / 2, (y0 + y1) / 2, world.TABLE_TOP_Z - world.TABLE_THICKNESS / 2]
-    collision = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=client)
-    visual = pb.createVisualShape(
-        pb.GEOM_BOX, halfExtents=half, rgbaColor=world.TABLE_RGBA, physicsClientId=client
-    )
-    return pb.createMultiBody(
-        0, collision, visual, basePosition=centre, useMaximalCoordinates=True, physicsClientId=client
-    )
 
 
 def _grain_visual(client: int, profile: FoodProfile) -> int:
@@ -305,16 +211,6 @@ def _create_grains(client: int, profile: FoodProfile, positions: FloatArray) -> 
     return grains
 
 
-def configure_physics(client: int) -> None:
-    pb.setGravity(0, 0, -world.GRAVITY, physicsClientId=client)
-    pb.setPhysicsEngineParameter(
-        fixedTimeStep=1.0 / world.PHYSICS_HZ,
-        numSolverIterations=10,
-        contactBreakingThreshold=0.001,
-        physicsClientId=client,
-    )
-
-
 def drop_positions(
     profile: FoodProfile, count: int, rng: np.random.Generator, bowl: world.BowlGeometry = world.FEEDING_BOWL
 ) -> FloatArray:
@@ -385,6 +281,17 @@ def settled_positions(
             finally:
                 pb.disconnect(client)
         return _settled[key].copy()
+
+
+def food_surface_height(
+    grain_positions: FloatArray, xy: FloatArray, grain_radius: float, reach: float = 0.012
+) -> float:
+    """Height of the food's top surface near ``xy``: the highest grain top within ``reach``."""
+    offset = np.hypot(grain_positions[:, 0] - xy[0], grain_positions[:, 1] - xy[1])
+    near = grain_positions[offset < reach]
+    if len(near) == 0:
+        raise ValueError(f"no food within {reach} m of {xy}")
+    return float(near[:, 2].max() + grain_radius)
 
 
 class Food:

@@ -25,8 +25,10 @@ import numpy as np
 import pybullet as pb
 
 from feedd.drivers.protocol import FloatArray
+from feedd.motion.rotations import yaw_quat
 from sim import world
-from sim.food import FOOD_PROFILES, Food, create_bowl
+from sim.food import FOOD_PROFILES, Food
+from sim.furniture import create_bowl
 from sim.settings import ObjectLayout
 
 Shape = Literal["cylinder", "box", "sphere"]
@@ -194,7 +196,7 @@ def _create_solid(client: int, spec: ObjectSpec) -> int:
     base, *rest = spec.parts
     base_collision, base_visual = _shape(client, base)
     shapes = [_shape(client, part) for part in rest]
-    orientation = world.yaw_quaternion(spec.yaw).tolist()
+    orientation = yaw_quat(spec.yaw).tolist()
     body = pb.createMultiBody(
         baseMass=spec.mass * (1.0 if not rest else 0.8),
         baseCollisionShapeIndex=base_collision,

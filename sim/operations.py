@@ -12,8 +12,8 @@ import pybullet as pb
 
 from feedd.drivers.protocol import FloatArray, Frame
 from sim.cameras import CameraSpec, render
+from sim.food import food_surface_height
 from sim.scene import SimWorld, StepCost
-from sim.scoop_demo import food_surface_height
 from sim.tools import body_pose
 
 

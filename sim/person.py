@@ -14,6 +14,7 @@ import numpy as np
 import pybullet as pb
 
 from feedd.drivers.protocol import FloatArray
+from feedd.motion.rotations import matrix_to_quat
 from sim import world
 from sim.assets import FaceTexture, face_texture
 from sim.settings import HeadMotionKind
@@ -328,7 +329,7 @@ class Person:
         rotation = head_rotation(world.HEAD_YAW_NOMINAL + offset.yaw, offset.pitch)
         self._pose[:3, :3] = rotation
         self._pose[:3, 3] = self._nominal_centre + offset.translation
-        quaternion = world.matrix_quaternion(rotation).tolist()
+        quaternion = matrix_to_quat(rotation).tolist()
         for body in (self._face, self._skull):
             pb.resetBasePositionAndOrientation(
                 body, self._pose[:3, 3].tolist(), quaternion, physicsClientId=self._client

@@ -16,18 +16,13 @@ from pathlib import Path
 import numpy as np
 
 from feedd.drivers.protocol import DriverOptions, FloatArray
+from feedd.motion.rotations import matrix_to_quat
+from feedd.motion.scoop import DEFAULT_DEMO_PATH, DEMO_FRAME, ScoopDemo
 from sim import operations, world
 from sim.driver import create_driver, sim_handle
 from sim.engine import SimEngine
 from sim.ik import solve_pose
-from sim.scoop_demo import (
-    DEMO_PATH,
-    DEMO_RATE_HZ,
-    KEYFRAMES,
-    ScoopDemo,
-    keyframe_pose,
-    move_to_pose,
-)
+from sim.scoop_demo import DEMO_RATE_HZ, KEYFRAMES, keyframe_pose, move_to_pose
 
 CAMERAS_OFF = {"scene_camera": {"rate_hz": 0.0}, "spoon_camera": {"rate_hz": 0.0}}
 
@@ -57,7 +52,7 @@ async def record(seed: int = 0) -> tuple[ScoopDemo, float]:
             reached = kinematics.tool_pose(driver.arm.joint_state().positions)
             times.append(k * tick)
             positions.append(reached[:3, 3] - scoop_point)
-            quaternions.append(world.matrix_quaternion(reached[:3, :3]))
+            quaternions.append(matrix_to_quat(reached[:3, :3]))
             target = keyframe_pose(KEYFRAMES, (k + 1) * tick)
             target[:3, 3] += scoop_point
             q = solve_pose(kinematics, target, q, max_iterations=30, strict=False)
@@ -66,7 +61,13 @@ async def record(seed: int = 0) -> tuple[ScoopDemo, float]:
         for _ in range(25):
             await driver.clock.advance(tick)
         grams = driver.truth.grams_on_spoon() if driver.truth is not None else math.nan
-        demo = ScoopDemo(DEMO_RATE_HZ, np.array(times), np.array(positions), np.array(quaternions))
+        demo = ScoopDemo(
+            times=np.array(times),
+            positions=np.array(positions),
+            quaternions=np.array(quaternions),
+            rate_hz=DEMO_RATE_HZ,
+            frame=DEMO_FRAME,
+        )
         return demo, grams
     finally:
         await driver.close()
@@ -74,7 +75,7 @@ async def record(seed: int = 0) -> tuple[ScoopDemo, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=DEMO_PATH)
+    parser.add_argument("--out", type=Path, default=DEFAULT_DEMO_PATH)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     demo, grams = asyncio.run(record(args.seed))

@@ -19,7 +19,8 @@ from sim import world
 from sim.arm import ArmBody, ArmSlots
 from sim.cameras import CameraSchedule, CameraSlot, CameraSpec, render
 from sim.cup import Cup, CupTruth
-from sim.food import FOOD_PROFILES, Food, configure_physics, create_bowl, create_table
+from sim.food import FOOD_PROFILES, Food
+from sim.furniture import configure_physics, create_bowl, create_table
 from sim.objects import WORKSPACE_CAMERA_EYE, WORKSPACE_CAMERA_TARGET, ObjectTruth, TableObjects
 from sim.person import BiteWatcher, Person, head_motion
 from sim.settings import SimSettings

@@ -29,11 +29,12 @@ import pybullet as pb
 from numpy.typing import NDArray
 
 from feedd.drivers.protocol import Driver, DriverError, FloatArray, Frame
+from feedd.motion.scoop import ScoopDemo, load_scoop_demo
 from sim import operations
 from sim.engine import SimEngine
 from sim.ik import solve_pose
 from sim.scene import SUBSTEP, SimWorld
-from sim.scoop_demo import ScoopDemo, load_demo, move_to_pose, replay_demo, tool_rotation
+from sim.scoop_demo import move_to_pose, replay_demo, tool_rotation
 from sim.spoon import BOWL_REGION_UPPER, SPOON_BOXES
 
 SampleKind = Literal["placed", "scooped", "tipped", "empty"]
@@ -335,7 +336,7 @@ class SpoonCollector:
         started = time.perf_counter()
         await self.driver.arm.enable()
         calibration = await self.calibration_image()
-        demo = load_demo()
+        demo = load_scoop_demo()
         for i in range(self.plan.scoops):
             full, _ = await self.scooped(demo)
             if progress:

@@ -27,6 +27,7 @@ import numpy as np
 import pybullet as pb
 
 from feedd.drivers.protocol import FloatArray, ToolFrame, ToolName
+from feedd.motion.rotations import pose_from_rotation, yaw_matrix
 from sim.spoon import HAND_TO_TOOL_POSITION, HAND_TO_TOOL_ROTATION, SPOON_BOXES, SPOON_MASS, SPOON_RGBA
 
 # --- the cup (shared with sim/cup.py and the drink flow) -------------------------------------------
@@ -55,26 +56,14 @@ _GRASP_MAX_FORCE = 500.0  # N: the constraint that holds a grasped body (generou
 _GRASP_ERP = 0.8  # how much of the constraint's error each substep corrects (stiff: no wobble)
 
 
-def _pose(position: FloatArray | tuple[float, ...], rotation: FloatArray) -> FloatArray:
-    pose = np.eye(4)
-    pose[:3, :3] = rotation
-    pose[:3, 3] = position
-    return pose
-
-
-def _rot_z(angle: float) -> FloatArray:
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-HAND_TO_TOOL = _pose(HAND_TO_TOOL_POSITION, HAND_TO_TOOL_ROTATION)
-HAND_TO_GRASP = _pose((0.0, 0.0, GRASP_DEPTH), HAND_TO_TOOL_ROTATION)
+HAND_TO_TOOL = pose_from_rotation(HAND_TO_TOOL_POSITION, HAND_TO_TOOL_ROTATION)
+HAND_TO_GRASP = pose_from_rotation((0.0, 0.0, GRASP_DEPTH), HAND_TO_TOOL_ROTATION)
 # The cup in its side grasp: axis up = hand -x, x toward the lips = hand +z, y = z x x = hand +y.
 _HAND_TO_CUP_ROTATION = np.column_stack([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
 # The cup's base frame (the centre of its bottom, z up its axis: sim/cup.py) in the hand frame.
-HAND_TO_CUP_BASE = _pose((CUP_GRASP_HEIGHT, 0.0, GRASP_DEPTH), _HAND_TO_CUP_ROTATION)
+HAND_TO_CUP_BASE = pose_from_rotation((CUP_GRASP_HEIGHT, 0.0, GRASP_DEPTH), _HAND_TO_CUP_ROTATION)
 # The rim point on the lips' side: up the axis by the height, out by the radius (in the cup's frame).
-HAND_TO_CUP_RIM = HAND_TO_CUP_BASE @ _pose((CUP_OUTER_RADIUS, 0.0, CUP_HEIGHT), np.eye(3))
+HAND_TO_CUP_RIM = HAND_TO_CUP_BASE @ pose_from_rotation((CUP_OUTER_RADIUS, 0.0, CUP_HEIGHT), np.eye(3))
 
 
 def tool_frames() -> dict[ToolName, ToolFrame]:
@@ -89,7 +78,7 @@ def tool_frames() -> dict[ToolName, ToolFrame]:
 
 def spoon_holder_pose() -> FloatArray:
     """The spoon frame's pose (base frame) when the spoon sits in its holder (``DriverInfo.spoon_holder``)."""
-    return _pose(HOLDER_POSITION, _rot_z(HOLDER_YAW))
+    return pose_from_rotation(HOLDER_POSITION, yaw_matrix(HOLDER_YAW))
 
 
 # --- bodies ------------------------------------------------------------------------------------------
@@ -115,7 +104,7 @@ def _quaternion(rotation: FloatArray) -> list[float]:
 
 def body_pose(client: int, body: int) -> FloatArray:
     position, orientation = pb.getBasePositionAndOrientation(body, physicsClientId=client)
-    return _pose(position, np.reshape(pb.getMatrixFromQuaternion(orientation), (3, 3)))
+    return pose_from_rotation(position, np.reshape(pb.getMatrixFromQuaternion(orientation), (3, 3)))
 
 
 def _compound(
@@ -246,8 +235,8 @@ class Grasp:
         state = pb.getLinkState(
             self._arm, self._hand, computeForwardKinematics=True, physicsClientId=self._client
         )
-        com = _pose(state[0], np.reshape(pb.getMatrixFromQuaternion(state[1]), (3, 3)))
-        inertial = _pose(state[2], np.reshape(pb.getMatrixFromQuaternion(state[3]), (3, 3)))
+        com = pose_from_rotation(state[0], np.reshape(pb.getMatrixFromQuaternion(state[1]), (3, 3)))
+        inertial = pose_from_rotation(state[2], np.reshape(pb.getMatrixFromQuaternion(state[3]), (3, 3)))
         result: FloatArray = com @ np.linalg.inv(inertial)
         return result
 
@@ -267,7 +256,7 @@ class Grasp:
         """A fixed constraint holding ``body`` (its base frame) at ``in_hand`` in the hand's URDF frame."""
         state = pb.getLinkState(self._arm, self._hand, physicsClientId=self._client)
         # Constraint frames are given in the parent's centre-of-mass frame.
-        inertial = _pose(state[2], np.reshape(pb.getMatrixFromQuaternion(state[3]), (3, 3)))
+        inertial = pose_from_rotation(state[2], np.reshape(pb.getMatrixFromQuaternion(state[3]), (3, 3)))
         in_com = np.linalg.inv(inertial) @ in_hand
         return self._fixed(
             (self._arm, self._hand, body, -1),

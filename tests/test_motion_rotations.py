@@ -9,6 +9,8 @@ from feedd.motion.rotations import (
     limit_rotation,
     matrix_to_quat,
     matrix_to_rotation_vector,
+    pitch_matrix,
+    pose_matrix,
     quat_multiply,
     quat_to_matrix,
     quat_to_rotation_vector,
@@ -17,6 +19,8 @@ from feedd.motion.rotations import (
     rotation_vector_to_quat,
     slerp,
     tilt_from_level,
+    yaw_matrix,
+    yaw_quat,
 )
 
 
@@ -105,3 +109,22 @@ def test_level_orientation_points_x_along_the_heading_with_z_up() -> None:
     assert tilt_from_level(rotation_vector_to_matrix([0.2, 0.0, 0.0])) == pytest.approx(0.2)
     with pytest.raises(ValueError):
         level_orientation([0.0, 0.0, 1.0])
+
+
+def test_yaw_and_pitch_turn_about_z_and_y_as_their_rotation_vectors_do() -> None:
+    for angle in (-2.5, -0.3, 0.0, 0.7, 3.0):
+        assert np.allclose(quat_to_matrix(yaw_quat(angle)), rotation_vector_to_matrix([0.0, 0.0, angle]))
+        assert np.allclose(yaw_matrix(angle), rotation_vector_to_matrix([0.0, 0.0, angle]))
+        assert np.allclose(pitch_matrix(angle), rotation_vector_to_matrix([0.0, angle, 0.0]))
+    # A positive pitch in the tool frame (x forward, z up) tips the tip (+x) down.
+    assert (pitch_matrix(0.3) @ np.array([1.0, 0.0, 0.0]))[2] < 0.0
+
+
+def test_pose_matrix_places_the_rotation_and_the_position() -> None:
+    q = random_quats(1, 3)[0]
+    pose = pose_matrix([0.1, -0.2, 0.3], 2.0 * q)  # any scale of a quaternion is the same rotation
+    assert np.allclose(pose[:3, :3], quat_to_matrix(q))
+    assert np.array_equal(pose[:3, 3], [0.1, -0.2, 0.3])
+    assert np.array_equal(pose[3], [0.0, 0.0, 0.0, 1.0])
+    with pytest.raises(ValueError):
+        pose_matrix([0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0])

@@ -116,6 +116,19 @@ def test_a_malformed_demo_is_refused_naming_the_key(
         load_scoop_demo(write(tmp_path, document))
 
 
+def test_a_demo_written_as_text_reads_back_to_the_same_poses() -> None:
+    demo = parse_scoop_demo(synthetic_demo())
+    text = demo.to_text()
+    assert text.count("\n") == len(demo.times) + 4  # one sample a line: re-recordings diff readably
+    again = parse_scoop_demo(json.loads(text))
+    assert again.rate_hz == demo.rate_hz and again.frame == demo.frame
+    assert np.allclose(again.times, demo.times, atol=1e-6)
+    for t in np.linspace(0.0, demo.duration, 37):
+        (p0, q0), (p1, q1) = demo.pose_at(t), again.pose_at(t)
+        assert np.allclose(p0, p1, atol=1e-6)
+        assert angle_between(quat_to_matrix(q0), quat_to_matrix(q1)) < 1e-5
+
+
 def test_an_unreadable_demo_file_is_a_config_error(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="cannot read"):
         load_scoop_demo(tmp_path / "missing.json")

@@ -16,6 +16,7 @@ from feedd.motion.rotations import matrix_to_quat, rotation_vector_to_matrix
 from feedd.motion.scoop import DEFAULT_DEMO_PATH, ScoopReplay, load_scoop_demo, parse_scoop_demo
 
 sim_world = pytest.importorskip("sim.world")
+sim_taught_poses = pytest.importorskip("sim.taught_poses")
 sim_kinematics = pytest.importorskip("sim.kinematics")
 
 DT = 1.0 / 60.0
@@ -24,7 +25,7 @@ pytestmark = pytest.mark.sim
 
 @pytest.fixture(scope="module")
 def arm() -> Iterator[tuple[KinematicModel, np.ndarray, Any]]:
-    poses = sim_world.taught_poses()
+    poses = sim_taught_poses.taught_poses()
     model = sim_kinematics.PandaKinematics()
     yield model, np.asarray(poses.home_joints), poses
     model.close()

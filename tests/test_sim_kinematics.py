@@ -6,11 +6,13 @@ import numpy as np
 import pytest
 
 from feedd.drivers.protocol import DriverOptions, KinematicModel
+from feedd.motion.rotations import pose_matrix
 from sim import operations, world
 from sim.driver import create_driver, sim_handle
 from sim.ik import UnreachablePose, rotation_error, solve_pose
 from sim.kinematics import shared_kinematics
 from sim.scoop_demo import move_joints
+from sim.taught_poses import taught_poses
 
 
 def test_model_is_a_kinematic_model_with_the_pandas_limits() -> None:
@@ -26,7 +28,7 @@ def test_model_is_a_kinematic_model_with_the_pandas_limits() -> None:
 def test_tool_frame_is_the_spoon_with_the_hand_pointing_down() -> None:
     """Transit orientation (tool = base axes) is the hand pointing down, the Panda's natural posture."""
     model = shared_kinematics()
-    q = solve_pose(model, world.pose_matrix(world.HOME_TOOL_POSITION, world.LEVEL_QUATERNION), world.IK_SEED)
+    q = solve_pose(model, pose_matrix(world.HOME_TOOL_POSITION, world.LEVEL_QUATERNION), world.IK_SEED)
     pose = model.tool_pose(q)
     assert np.allclose(pose[:3, :3], np.eye(3), atol=1e-4)
     assert np.allclose(pose[:3, 3], world.HOME_TOOL_POSITION, atol=1e-5)
@@ -45,13 +47,13 @@ def test_ik_round_trip_from_a_nearby_seed() -> None:
 
 
 def test_ik_refuses_a_pose_out_of_reach() -> None:
-    far = world.pose_matrix(np.array([1.5, 0.0, 0.3]), world.LEVEL_QUATERNION)
+    far = pose_matrix(np.array([1.5, 0.0, 0.3]), world.LEVEL_QUATERNION)
     with pytest.raises(UnreachablePose):
         solve_pose(shared_kinematics(), far, world.IK_SEED, max_iterations=50)
 
 
 def test_taught_poses_are_reached_by_their_joints_and_level() -> None:
-    poses = world.taught_poses()
+    poses = taught_poses()
     model = shared_kinematics()
     for name in ("home", "above_bowl", "spoon_calibration"):
         taught = getattr(poses, name)
@@ -60,7 +62,7 @@ def test_taught_poses_are_reached_by_their_joints_and_level() -> None:
         assert np.linalg.norm(reached[:3, 3] - taught.position) < 1e-4, name
         assert reached[2, 2] > np.cos(np.radians(0.5)), f"{name} is not level"
     assert poses.home.joints is not None and np.allclose(poses.home_joints, poses.home.joints)
-    camera = world.pose_matrix(poses.scene_camera.position, poses.scene_camera.quaternion)
+    camera = pose_matrix(poses.scene_camera.position, poses.scene_camera.quaternion)
     to_mouth = poses.mouth_nominal - camera[:3, 3]
     assert np.dot(camera[:3, 2], to_mouth / np.linalg.norm(to_mouth)) > np.cos(np.radians(5)), (
         "the scene camera must look at the face"

@@ -8,6 +8,7 @@ import pytest
 from cv2 import data as cv2_data
 
 from feedd.drivers.protocol import Driver, DriverOptions
+from feedd.motion.rotations import pose_matrix
 from sim import operations, world
 from sim.driver import create_driver, sim_handle
 from sim.ik import solve_pose
@@ -107,7 +108,7 @@ async def test_haar_finds_the_face_in_a_rendered_scene_frame_at_the_nominal_head
 
 
 async def _move_tool(driver: Driver, position: np.ndarray, duration: float) -> None:
-    pose = world.pose_matrix(position, world.LEVEL_QUATERNION)
+    pose = pose_matrix(position, world.LEVEL_QUATERNION)
     q = solve_pose(driver.arm.kinematics, pose, driver.arm.joint_state().positions)
     await move_joints(driver, q, duration)
 

@@ -9,6 +9,7 @@ import pytest
 from feedd.config import load_config
 from feedd.drivers.protocol import Driver, DriverOptions, Frame
 from feedd.motion.delivery import DeliveryGeometry, pose_in_front
+from feedd.motion.rotations import pose_matrix
 from feedd.vision.mouth import MouthFinder
 from feedd.vision.spoon import (
     OPENCV_HUE_RANGE,
@@ -17,7 +18,6 @@ from feedd.vision.spoon import (
     check_spoon,
     spoon_correlation,
 )
-from sim import world
 from sim.driver import create_driver
 from sim.spoon_dataset import CollectionPlan, SpoonCollector, SpoonPoses, collector_settings
 
@@ -35,11 +35,9 @@ def _poses() -> SpoonPoses:
         p.delivery_fallback, distance, DeliveryGeometry(distance_to_mouth=distance)
     )
     return SpoonPoses(
-        calibration=world.pose_matrix(
-            np.array(p.spoon_calibration), np.array(p.spoon_calibration_quaternion)
-        ),
-        above_bowl=world.pose_matrix(np.array(p.above_bowl), np.array(p.above_bowl_quaternion)),
-        mouth=world.pose_matrix(position, quaternion),
+        calibration=pose_matrix(np.array(p.spoon_calibration), np.array(p.spoon_calibration_quaternion)),
+        above_bowl=pose_matrix(np.array(p.above_bowl), np.array(p.above_bowl_quaternion)),
+        mouth=pose_matrix(position, quaternion),
         scoop_centre=np.array(p.bowl_scoop_center),
         scoop_rectangle=p.scoop_rectangle_m,
         scoop_yaw=p.scoop_rectangle_yaw_rad,

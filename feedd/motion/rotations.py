@@ -156,6 +156,30 @@ def yaw_matrix(yaw: float) -> FloatArray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def pitch_matrix(pitch: float) -> FloatArray:
+    """Rotation by ``pitch`` about y: applied in a tool frame (x forward, z up), it tips the tip down."""
+    c, s = math.cos(pitch), math.sin(pitch)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def yaw_quat(yaw: float) -> FloatArray:
+    """Quaternion of a turn by ``yaw`` about z (exact: no rotation-vector series)."""
+    return np.array([0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0)])
+
+
+def pose_from_rotation(position: ArrayLike, rotation: ArrayLike) -> FloatArray:
+    """4x4 homogeneous pose of a position and a rotation matrix."""
+    pose = np.eye(4)
+    pose[:3, :3] = rotation
+    pose[:3, 3] = position
+    return pose
+
+
+def pose_matrix(position: ArrayLike, quaternion: ArrayLike) -> FloatArray:
+    """4x4 homogeneous pose of a position and a quaternion (x, y, z, w)."""
+    return pose_from_rotation(position, quat_to_matrix(quaternion))
+
+
 def level_orientation(heading: ArrayLike) -> FloatArray:
     """Level tool orientation (z up) whose x axis points along the horizontal part of ``heading``."""
     h = np.asarray(heading, dtype=np.float64)

@@ -25,6 +25,8 @@ FloatArray = NDArray[np.float64]
 
 DEFAULT_DEMO_PATH = Path(__file__).resolve().parent.parent / "data" / "scoop_demo.json"
 PAPER_SPEED_FACTOR = 0.2  # the paper replays the demonstration at one fifth of its speed
+# What a demo file's "frame" says of its samples (the sim's recorder writes it; the reader only keeps it).
+DEMO_FRAME = "relative to the scoop point on the food surface; base-frame axes"
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,6 +68,30 @@ class ScoopDemo:
         # and the sum gives half of that), precise at small angles; neighbours share a hemisphere.
         angles = 4.0 * np.arctan2(np.linalg.norm(a - b, axis=1), np.linalg.norm(a + b, axis=1))
         return float(np.max(angles / np.diff(self.times)))
+
+    def to_json(self) -> dict[str, object]:
+        """The document ``parse_scoop_demo`` reads, every value rounded to 6 decimals (a micrometre)."""
+        return {
+            "rate_hz": int(self.rate_hz) if float(self.rate_hz).is_integer() else self.rate_hz,
+            "frame": self.frame,
+            "samples": [
+                {
+                    "t": round(float(t), 6),
+                    "position": [round(float(v), 6) for v in p],
+                    "quaternion": [round(float(v), 6) for v in q],
+                }
+                for t, p, q in zip(self.times, self.positions, self.quaternions, strict=True)
+            ],
+        }
+
+    def to_text(self) -> str:
+        """The JSON document with one sample per line: small, and diffs of a re-recording stay readable."""
+        data = self.to_json()
+        samples = data.pop("samples")
+        assert isinstance(samples, list)
+        head = json.dumps(data)[:-1]
+        lines = ",\n  ".join(json.dumps(sample) for sample in samples)
+        return f'{head},\n "samples": [\n  {lines}\n ]\n}}\n'
 
 
 def parse_scoop_demo(document: Mapping[str, Any], source: str = "scoop demo") -> ScoopDemo:
