@@ -44,6 +44,9 @@ def _config(realtime: bool, data_dir: str, seed: int) -> Config:
     data["driver"].update(realtime=realtime, seed=seed)
     data["inputs"]["udp"]["enabled"] = False
     data["store"]["data_dir"] = data_dir
+    # A bench on a shared machine measures the sim, not the watchdog: its 0.25 s default can trip when
+    # other processes hold both cores, which ends the meal (the watchdog has its own tests).
+    data["control"]["watchdog_s"] = 1.0
     return parse_config(data)
 
 
@@ -127,7 +130,7 @@ def report(label: str, m: dict[str, Any]) -> None:
     for phase in ("idle", "scoop", "check", "deliver", "wait", "retreat"):
         if phase in m["phases"]:
             sim, wall = m["phases"][phase]
-            if wall > 0:
+            if wall > 0.05:  # a phase the meal barely passed through says nothing
                 print(f"  real-time factor, {phase:8s} {sim / wall:5.2f}x  ({sim:.1f} s sim in {wall:.1f} s)")
     lags, ticks, jitter = m["lags"], m["ticks"], m["jitter"]
     print(f"  event-loop lag (1 ms sleeper): p50 {_ms(lags, 50)}  p99 {_ms(lags, 99)}")

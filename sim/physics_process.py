@@ -14,7 +14,9 @@ has the common ones). A closure cannot cross the process boundary, and a name ca
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
+import os
 import pickle
 import signal
 import time
@@ -35,6 +37,8 @@ from sim.cup import settled_drink_cache, warm_settled_drink_cache
 from sim.food import SettledKey, settled_cache, warm_settled_cache
 from sim.scene import SimWorld, TruthSnapshot
 from sim.settings import SimSettings
+
+_NICENESS = 5  # added to the daemon's
 
 
 class FrameBuffers:
@@ -246,6 +250,11 @@ def serve(
     or the daemon's end of the pipe closes."""
     # Ctrl-C in a terminal reaches the whole process group: the daemon decides when the world ends.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # Below the daemon: the physics only ever waits for the daemon, and the daemon's loop carries the
+    # e-stop and feeds the arm's watchdog. While a scoop keeps this process busy on one core, a browser
+    # loading the dashboard on the other starved the loop for 0.25 s once and the watchdog halted the arm.
+    with contextlib.suppress(OSError):
+        os.nice(_NICENESS)
     try:
         use_asset_folder(args.assets)
         args.caches.warm()
