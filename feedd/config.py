@@ -70,6 +70,34 @@ class ScoopPolicy(StrEnum):
     FIXED = "fixed"
 
 
+_COMPOSITE_PARTS = ("arm", "cameras")
+
+
+def fold_composite_parts(driver: Mapping[str, Any]) -> dict[str, Any]:
+    """``[driver] arm = "franka"``, ``cameras = "realsense"`` (the composite driver's parts named beside
+    its name) moved into its ``[driver.settings]``, where the composite reads them. ValueError for a part
+    named on another driver, or named twice with two values."""
+    raw = dict(driver)
+    parts = {key: raw.pop(key) for key in _COMPOSITE_PARTS if key in raw}
+    if not parts:
+        return raw
+    if raw.get("name") != "composite":
+        raise ValueError(
+            f'{", ".join(sorted(parts))} name the parts of the composite driver; set name = "composite" '
+            f"or remove them (name is {raw.get('name', 'pybullet')!r})"
+        )
+    settings = raw.get("settings", {})
+    if not isinstance(settings, Mapping):
+        return raw  # the model reports driver.settings
+    merged = dict(settings)
+    for key, value in parts.items():
+        if key in merged and merged[key] != value:
+            raise ValueError(f"{key} is {value!r} here and {merged[key]!r} in [driver.settings]: say it once")
+        merged[key] = value
+    raw["settings"] = merged
+    return raw
+
+
 class DriverConfig(Strict):
     name: str = Field("pybullet", description="Entry-point name in the group feedd.drivers.")
     realtime: bool = Field(
@@ -80,6 +108,12 @@ class DriverConfig(Strict):
     settings: dict[str, Any] = Field(
         default_factory=dict, description="The driver's own table, validated strictly by the driver."
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _composite_parts(cls, data: Any) -> Any:
+        """The composite's ``arm`` and ``cameras`` may stand beside its name (fold_composite_parts)."""
+        return fold_composite_parts(data) if isinstance(data, Mapping) else data
 
 
 class ControlConfig(Strict):
@@ -753,6 +787,10 @@ def _driver_problems(data: Mapping[str, Any]) -> list[tuple[str, str]]:
         path, _, message = err.message.partition(": ")
         return [(path, message)]
     problems: list[tuple[str, str]] = []
+    try:
+        driver = fold_composite_parts(driver)
+    except ValueError:
+        return []  # the model reports it, at driver
     settings = driver.get("settings", {})
     arm_dof = declaration.arm_dof
     if isinstance(settings, Mapping):

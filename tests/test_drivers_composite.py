@@ -309,3 +309,20 @@ def test_a_missing_calibration_file_and_bad_mounts_are_config_errors(tmp_path: P
     )
     message = _problems({**skewed, "mounts": {"scene": "table"}})
     assert "driver.settings.extrinsics.scene: not a rigid transform" in message
+
+
+def test_the_parts_may_stand_beside_the_name_as_the_issue_writes_them(tmp_path: Path) -> None:
+    """``[driver] name = "composite"``, ``arm = "franka"``, ``cameras = "realsense"``: the same config."""
+    pytest.importorskip("feedd_franka")
+    pytest.importorskip("feedd_realsense")
+    settings = _settings("172.16.0.2", _calibration_file(tmp_path))
+    parts = {"arm": settings.pop("arm"), "cameras": settings.pop("cameras")}
+    config = parse_config({"driver": {"name": "composite", **parts, "settings": settings}})
+    assert (config.driver.settings["arm"], config.driver.settings["cameras"]) == ("franka", "realsense")
+    with pytest.raises(ConfigError, match="name the parts of the composite driver"):
+        parse_config({"driver": {"name": "pybullet", "arm": "franka"}})
+    with pytest.raises(ConfigError, match="say it once"):
+        parse_config({"driver": {"name": "composite", "arm": "pybullet", "settings": {**settings, **parts}}})
+    bad = {**settings, "arm_settings": {**settings["arm_settings"], "speed": 1}}
+    message = _problems({}, driver={"name": "composite", **parts, "settings": bad})
+    assert "driver.settings.arm_settings.speed: unknown setting" in message
