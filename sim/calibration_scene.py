@@ -24,6 +24,7 @@ import numpy as np
 import pybullet as pb
 
 from feedd.drivers.protocol import FloatArray, Frame
+from feedd.motion.rotations import rpy_matrix
 from feedd.vision.calibration import (
     CalibrationError,
     CalibrationRun,
@@ -217,7 +218,7 @@ class CalibrationScene:
                 break
             yaw = self.rng.uniform(-0.5, 0.5)
             roll, pitch = self.rng.uniform(-0.26, 0.26, size=2)
-            rotation = _rpy(roll, pitch, yaw)
+            rotation = rpy_matrix(roll, pitch, yaw)
             height = self.rng.uniform(0.10, 0.17)
             target = np.eye(4)
             target[:3, :3] = rotation
@@ -269,22 +270,6 @@ def _icosphere(radius: float, subdivisions: int) -> tuple[FloatArray, list[int]]
             finer += [(a, ab, ca), (b, bc, ab), (c, ca, bc), (ab, bc, ca)]
         faces = finer
     return radius * np.array(vertices), [i for face in faces for i in face]
-
-
-def _rpy(roll: float, pitch: float, yaw: float) -> FloatArray:
-    cr, sr, cp, sp, cy, sy = (
-        math.cos(roll),
-        math.sin(roll),
-        math.cos(pitch),
-        math.sin(pitch),
-        math.cos(yaw),
-        math.sin(yaw),
-    )
-    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-    rotation: FloatArray = rz @ ry @ rx
-    return rotation
 
 
 # ------------------------------------------------------------------------------- the procedures

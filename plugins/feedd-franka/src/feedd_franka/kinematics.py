@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 from feedd.drivers.protocol import FloatArray, JointLimits
+from feedd.motion.rotations import rpy_matrix
 
 DOF = 7
 _HALF_PI = math.pi / 2
@@ -32,25 +33,6 @@ HAND_YAW = -math.pi / 4  # the hand on the flange
 HARDWARE_LOWER = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
 HARDWARE_UPPER = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
 HARDWARE_MAX_VELOCITY = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
-
-
-def rpy_matrix(roll: float, pitch: float, yaw: float) -> FloatArray:
-    """URDF convention: R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    cr, sr, cp, sp, cy, sy = (
-        math.cos(roll),
-        math.sin(roll),
-        math.cos(pitch),
-        math.sin(pitch),
-        math.cos(yaw),
-        math.sin(yaw),
-    )
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
 
 
 def pose(xyz: tuple[float, float, float] | FloatArray, rotation: FloatArray) -> FloatArray:

@@ -14,6 +14,7 @@ from collections.abc import Mapping
 import numpy as np
 from feedd.drivers.protocol import FloatArray
 from feedd.drivers.registry import DriverDeclaration, parse_driver_settings
+from feedd.motion.rotations import rpy_matrix
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from feedd_franka.kinematics import (
@@ -22,7 +23,6 @@ from feedd_franka.kinematics import (
     HARDWARE_MAX_VELOCITY,
     HARDWARE_UPPER,
     pose,
-    rpy_matrix,
 )
 
 SETTINGS_PATH = "driver.settings"
