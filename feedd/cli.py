@@ -67,7 +67,7 @@ async def run_demo(
     scoop_events: list[dict[str, Any]] = []
     faults: list[dict[str, Any]] = []
     meal_id = ""
-    ended = sim0
+    idle_at: float | None = None  # clock time the robot was last back at idle after the latest bite
     try:
         start_args = {} if food is None else {"food": food}
         result = await daemon.submit(Command(CommandKind.START_MEAL, CommandSource.CLI, start_args))
@@ -81,6 +81,7 @@ async def run_demo(
             if event.kind is EventKind.MEAL and event.data.get("action") == "started":
                 meal_id = event.data["meal_id"]
             elif event.kind is EventKind.BITE:
+                idle_at = None  # its retreat comes after
                 bite_events.append(event.data)
                 _progress(event.data, bites)
             elif event.kind is EventKind.SCOOP:
@@ -88,27 +89,29 @@ async def run_demo(
             elif event.kind is EventKind.FAULT:
                 faults.append(event.data)
             elif event.kind is EventKind.STATE:
-                ended = event.stamp
                 state = State(event.data["state"])
+                if state is State.IDLE:
+                    idle_at = event.stamp
                 if state is State.FAULT:
                     raise RuntimeError(f"fault: {controller.fault_message}")
                 if _waits_for_go(controller.state, controller.meal is not None, config):
                     if len(bite_events) >= bites and state is State.IDLE:
                         break
                     await daemon.submit(Command(CommandKind.GO, CommandSource.CLI))
-        # finish the last retreat, then close the meal
-        while controller.state is not State.IDLE:
+        # finish the last retreat (until its move to idle has been read), then close the meal
+        while idle_at is None or controller.state is not State.IDLE:
             event = await asyncio.wait_for(sub.get(), timeout=600)
             if event is not None and event.kind is EventKind.STATE:
                 if event.data["state"] == State.FAULT.value:
                     raise RuntimeError(f"fault: {controller.fault_message}")
-                ended = event.stamp
+                if event.data["state"] == State.IDLE.value:
+                    idle_at = event.stamp
             if controller.state is State.AWAITING_GO:
                 await daemon.submit(Command(CommandKind.GO, CommandSource.CLI))
         await daemon.submit(Command(CommandKind.END_MEAL, CommandSource.CLI))
-        # Sim time at the meal's last state change, not when this loop read it: in lockstep the meal is
-        # repeatable, the moment a task reads an event is not.
-        sim_elapsed = ended - sim0
+        # Sim time when the robot was back at idle after the last bite, from the event's stamp: in
+        # lockstep the meal is repeatable, the moment this loop reads an event is not.
+        sim_elapsed = idle_at - sim0
     finally:
         sub.close()
         ticks = list(controller.tick_seconds)

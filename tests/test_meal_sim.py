@@ -153,44 +153,45 @@ async def test_cancel_at_every_phase_of_a_real_bite_ends_retreated_and_idle(daem
     assert meals
 
 
-# Up to five bites to reach each of the seven phases in real sim meals: 264 s in a fresh-clone CI
-# before, over 300 s once (the pytest-timeout default) with the second bowl's peas in the world.
-@pytest.mark.timeout(600)
-async def test_estop_at_every_phase_halts_within_a_tick_and_latches_until_reset(daemon: Daemon) -> None:
+# A fresh world for each phase: one world for all seven ran its scooping rectangle low on rice after a
+# dozen scoops (issue 11) and, the runs being repeatable now, failed on the same bite every time.
+@pytest.mark.parametrize("phase", [*BITE_PHASES, State.RETREATING], ids=lambda phase: str(phase))
+async def test_estop_at_every_phase_halts_within_a_tick_and_latches_until_reset(
+    daemon: Daemon, phase: State
+) -> None:
     c = daemon.controller
     tick = 1.0 / c.config.control.tick_hz
-    for phase in [*BITE_PHASES, State.RETREATING]:
-        if phase is State.RETREATING:
-            await reach_phase(daemon, State.TO_STANDOFF)
-            await submit(daemon, CommandKind.CANCEL)
-            await wait_for(c, State.RETREATING)
-            await c.timers.sleep(0.4)
-        else:
-            await reach_phase(daemon, phase)
-        result = await submit(daemon, CommandKind.ESTOP)
-        assert result.accepted and c.state is State.ESTOPPED
-        assert c.driver.arm.halted
-        at_stop = tool(c)
-        await c.timers.sleep(tick)  # one control tick
-        after_one_tick = tool(c)
-        await c.timers.sleep(1.0)
-        later = tool(c)
-        # within one tick the arm has stopped (it may coast a few mm while braking), then holds: no
-        # more than the servo's settling under the spoon's weight (about a millimetre)
-        assert np.linalg.norm(after_one_tick - at_stop) < 0.005, phase
-        assert np.linalg.norm(later - after_one_tick) < 0.002, phase
-        for kind in (CommandKind.GO, CommandKind.RESUME, CommandKind.START_MEAL, CommandKind.CANCEL):
-            refused = await submit(daemon, kind)
-            assert not refused.accepted and "reset" in refused.reason
-        assert np.linalg.norm(tool(c) - later) < 0.001, "a refused command moved the arm"
-        assert (await submit(daemon, CommandKind.RESET)).accepted
-        assert c.state is State.IDLE and c.displaced
-        if c.meal is not None:
-            # the first go after a reset brings the spoon home before anything else
-            assert (await submit(daemon, CommandKind.GO)).accepted
-            assert c.state is State.RETREATING
-            await wait_for(c, State.IDLE)
-        assert np.linalg.norm(tool(c) - home(c)) < 0.02
+    if phase is State.RETREATING:
+        await reach_phase(daemon, State.TO_STANDOFF)
+        await submit(daemon, CommandKind.CANCEL)
+        await wait_for(c, State.RETREATING)
+        await c.timers.sleep(0.4)
+    else:
+        await reach_phase(daemon, phase)
+    result = await submit(daemon, CommandKind.ESTOP)
+    assert result.accepted and c.state is State.ESTOPPED
+    assert c.driver.arm.halted
+    at_stop = tool(c)
+    await c.timers.sleep(tick)  # one control tick
+    after_one_tick = tool(c)
+    await c.timers.sleep(1.0)
+    later = tool(c)
+    # within one tick the arm has stopped (it may coast a few mm while braking), then holds: no
+    # more than the servo's settling under the spoon's weight (about a millimetre)
+    assert np.linalg.norm(after_one_tick - at_stop) < 0.005, phase
+    assert np.linalg.norm(later - after_one_tick) < 0.002, phase
+    for kind in (CommandKind.GO, CommandKind.RESUME, CommandKind.START_MEAL, CommandKind.CANCEL):
+        refused = await submit(daemon, kind)
+        assert not refused.accepted and "reset" in refused.reason
+    assert np.linalg.norm(tool(c) - later) < 0.001, "a refused command moved the arm"
+    assert (await submit(daemon, CommandKind.RESET)).accepted
+    assert c.state is State.IDLE and c.displaced
+    if c.meal is not None:
+        # the first go after a reset brings the spoon home before anything else
+        assert (await submit(daemon, CommandKind.GO)).accepted
+        assert c.state is State.RETREATING
+        await wait_for(c, State.IDLE)
+    assert np.linalg.norm(tool(c) - home(c)) < 0.02
 
 
 async def test_a_short_meal_in_the_sim(tmp_path: Path) -> None:

@@ -123,6 +123,7 @@ async def test_a_table_object_is_grasped_lifted_and_put_back(driver: Driver) -> 
 async def test_a_halt_during_the_grasp_reports_failed_and_keeps_what_is_held(driver: Driver) -> None:
     await _gripper(driver, "release")
     call = asyncio.ensure_future(driver.arm.grasp())
+    await asyncio.sleep(0)  # the call is made: a gripper command takes effect from the next advance
     await driver.clock.advance(0.05)  # the fingers are on their way
     driver.arm.halt()
     state = await _ticking(driver, call)
