@@ -43,7 +43,7 @@ from feedd.vision.calibration import (
 from sim import world
 from sim.assets import robot_urdf
 from sim.cameras import CameraSpec, render
-from sim.furniture import create_table
+from sim.furniture import create_table, textured_quad
 from sim.ik import UnreachablePose, solve_pose
 from sim.kinematics import FINGER_MAX_OPENING, describe_arm, link_pose, shared_kinematics
 
@@ -110,29 +110,7 @@ class CalibrationScene:
         # Board frame (OpenCV's): origin at the image's first marker corner, x right, y down the image.
         # Laid on the table with image right = base -y and image down = base -x (read from the arm).
         vertices = [[half, half, 0.0], [half, -half, 0.0], [-half, -half, 0.0], [-half, half, 0.0]]
-        uvs = [[0.0, 1.0], [1.0, 1.0], [1.0, 0.0], [0.0, 0.0]]
-        visual = pb.createVisualShape(
-            pb.GEOM_MESH,
-            vertices=vertices,
-            indices=[0, 2, 1, 0, 3, 2],
-            uvs=uvs,
-            normals=[[0.0, 0.0, 1.0]] * 4,
-            rgbaColor=[1, 1, 1, 1],
-            physicsClientId=self.client,
-        )
-        body = pb.createMultiBody(
-            0,
-            -1,
-            visual,
-            basePosition=BOARD_CENTRE.tolist(),
-            useMaximalCoordinates=True,
-            physicsClientId=self.client,
-        )
-        texture = pb.loadTexture(str(path), physicsClientId=self.client)
-        pb.changeVisualShape(
-            body, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], physicsClientId=self.client
-        )
-        return body
+        return textured_quad(self.client, vertices, [0.0, 0.0, 1.0], path, tuple(BOARD_CENTRE))
 
     # ------------------------------------------------------------------------------ the arm
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 import pybullet as pb
@@ -120,3 +121,29 @@ def create_bowl(
         useMaximalCoordinates=True,
         physicsClientId=client,
     )
+
+
+def textured_quad(
+    client: int,
+    corners: list[list[float]],
+    normal: list[float],
+    image: Path,
+    position: tuple[float, ...] = (0.0, 0.0, 0.0),
+) -> int:
+    """A fixed, visual-only quad showing ``image``: ``corners`` are the image's top-left, top-right,
+    bottom-right and bottom-left, in the body's frame at ``position``; ``normal`` is the side it faces."""
+    visual = pb.createVisualShape(
+        pb.GEOM_MESH,
+        vertices=corners,
+        indices=[0, 2, 1, 0, 3, 2],
+        uvs=[[0.0, 1.0], [1.0, 1.0], [1.0, 0.0], [0.0, 0.0]],
+        normals=[normal] * 4,
+        rgbaColor=[1, 1, 1, 1],
+        physicsClientId=client,
+    )
+    body: int = pb.createMultiBody(
+        0, -1, visual, basePosition=list(position), useMaximalCoordinates=True, physicsClientId=client
+    )
+    texture = pb.loadTexture(str(image), physicsClientId=client)
+    pb.changeVisualShape(body, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], physicsClientId=client)
+    return body

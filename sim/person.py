@@ -17,6 +17,7 @@ from feedd.drivers.protocol import FloatArray
 from feedd.motion.rotations import matrix_to_quat
 from sim import world
 from sim.assets import FaceTexture, face_texture
+from sim.furniture import textured_quad
 from sim.settings import HeadMotionKind
 
 # Head frame: origin at the head's centre (the pivot of its turns), x = the face's normal, z up.
@@ -278,22 +279,7 @@ class Person:
             [x, w / 2, zc - h / 2],
             [x, -w / 2, zc - h / 2],
         ]
-        uvs = [[0.0, 1.0], [1.0, 1.0], [1.0, 0.0], [0.0, 0.0]]
-        visual = pb.createVisualShape(
-            pb.GEOM_MESH,
-            vertices=vertices,
-            indices=[0, 2, 1, 0, 3, 2],
-            uvs=uvs,
-            normals=[[1.0, 0.0, 0.0]] * 4,
-            rgbaColor=[1, 1, 1, 1],
-            physicsClientId=self._client,
-        )
-        body = pb.createMultiBody(0, -1, visual, useMaximalCoordinates=True, physicsClientId=self._client)
-        texture = pb.loadTexture(str(self.face.path), physicsClientId=self._client)
-        pb.changeVisualShape(
-            body, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], physicsClientId=self._client
-        )
-        return body
+        return textured_quad(self._client, vertices, [1.0, 0.0, 0.0], self.face.path)
 
     def _create_skull(self) -> int:
         vertices, indices, normals = _ellipsoid_mesh(HEAD_SEMI_AXES)
