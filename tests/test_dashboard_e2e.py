@@ -103,6 +103,8 @@ async def page(stack: Stack) -> AsyncIterator[Any]:
         context = await browser.new_context(viewport={"width": 1400, "height": 1000}, bypass_csp=True)
         tab = await context.new_page()
         tab.set_default_timeout(WAIT_MS)
+        # The page must fire load (the camera streams wait for it): a minute, well inside the test's timeout.
+        tab.set_default_navigation_timeout(60_000)
         errors: list[str] = []
         tab.on("pageerror", lambda err: errors.append(str(err)))
         await tab.goto(stack.url)
@@ -215,9 +217,7 @@ async def test_drink_give_and_the_object_table_render_and_send(tmp_path: Path) -
             tab.set_default_timeout(60_000)
             errors: list[str] = []
             tab.on("pageerror", lambda err: errors.append(str(err)))
-            await tab.goto(
-                f"http://127.0.0.1:{server.port}/", wait_until="domcontentloaded"
-            )  # streams never end
+            await tab.goto(f"http://127.0.0.1:{server.port}/")
             await tab.wait_for_selector("#connection.up")
 
             for button in ("#btn-start", "#btn-drink", "#btn-give", "#btn-calibrate", "#give-text"):
@@ -310,7 +310,7 @@ async def test_bite_chart_says_which_bowl_each_bite_came_from(tmp_path: Path) ->
             tab.set_default_timeout(60_000)
             errors: list[str] = []
             tab.on("pageerror", lambda err: errors.append(str(err)))
-            await tab.goto(f"http://127.0.0.1:{server.port}/", wait_until="domcontentloaded")
+            await tab.goto(f"http://127.0.0.1:{server.port}/")
             await tab.wait_for_selector("#connection.up")
             foods = "Array.from(document.querySelectorAll('#bite-chart text.bite-food'), t => t.textContent)"
             await tab.wait_for_function(f"{foods}.length === 2")

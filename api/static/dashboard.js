@@ -411,7 +411,13 @@
 
   // ---------------------------------------------------------------- cameras
 
+  // The streams wait for the page's load event: an endless MJPEG response begun before it would
+  // hold the page "loading" for good (the tab's spinner, and anything that waits for load).
   function startStreams() {
+    if (document.readyState !== "complete") {
+      window.addEventListener("load", startStreams, { once: true });
+      return;
+    }
     const stamp = Date.now(); // a new URL, so the browser opens a new stream after a reconnect
     $("scene-img").src = withToken(`${API}/cameras/scene/stream?overlay=true&t=${stamp}`);
     $("spoon-img").src = withToken(`${API}/cameras/spoon/stream?overlay=true&t=${stamp}`);
@@ -419,6 +425,10 @@
 
   // The workspace camera only where the robot has one (a robot without shows no empty picture).
   function startWorkspaceStream() {
+    if (document.readyState !== "complete") {
+      window.addEventListener("load", startWorkspaceStream, { once: true });
+      return;
+    }
     const cameras = (status && status.health && status.health.cameras) || {};
     const has = Object.prototype.hasOwnProperty.call(cameras, "workspace");
     document.querySelector(".workspace").hidden = !has;
