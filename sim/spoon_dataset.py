@@ -1,7 +1,8 @@
 """Spoon-camera images from the real sim, each with the true grams on the spoon.
 
-The data that fits the spoon check (bench/fit_spoon.py) and tests it on rendered frames. Every image
-is taken through the driver's spoon camera with the spoon where the controller looks at it:
+The data that fits the spoon check (bench/fit_spoon.py, feedd eval s1-classifiers) and tests it on
+rendered frames. Every image is taken through the driver's spoon camera with the spoon where the
+controller looks at it:
 
 - placed: k grains from the top of the pile dropped into the spoon's bowl around a random spot,
   settled, photographed above the bowl, then put back where they came from (about half a second of
@@ -11,6 +12,11 @@ is taken through the driver's spoon camera with the spoon where the controller l
   awake), then tipped out over the bowl and photographed again, empty;
 - empty: the empty spoon above the bowl and in front of the mouth (where the controller watches for
   the bite to be taken).
+- real scoops (``real_scoop``, what the fitted spoon models come from): a scoop as the flow makes it,
+  imaged above the bowl after the lift and in front of the mouth, then tipped out and imaged again
+  above the bowl and at the mouth. ``python -m sim.spoon_dataset --foods rice peanuts peas --seeds 1
+  --scoops 10`` collects them in two worker processes, one file per food and seed, into the cache
+  (feedd/eval/spoon_data.py: ~/.cache/feedd/spoon_scoops); an existing file is not collected again.
 
 The check poses are jittered by about a centimetre and a few degrees: a motion ends near its goal,
 not on it. Everything is seeded.
@@ -22,6 +28,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -59,6 +66,7 @@ class SpoonSample:
     grams: float  # true grams on the spoon when the image was taken
     grains: int
     rgb: NDArray[np.uint8]
+    scoop: int = -1  # which real scoop the image belongs to (its images stay on one side of a split)
 
 
 @dataclass(frozen=True, eq=False)
@@ -86,6 +94,8 @@ class CollectionPlan:
     jitter_m: float = 0.005
     jitter_rad: float = math.radians(2.0)
     scoop_slowdown: float = 5.0  # the feeding paper's 1/5 speed
+    max_sink_m: float = 0.0075  # real scoops: up to three of the flow's 2.5 mm steps below the surface
+    to_mouth_s: float = 3.0  # real scoops: about the flow's 0.5 m at 0.15 m/s, so loose grains roll off
 
 
 @dataclass(frozen=True, eq=False)
@@ -272,10 +282,10 @@ class SpoonCollector:
         grain_grams = await self.engine.run(operations.grain_grams)
         return grams, round(grams / grain_grams)
 
-    async def _take(self, kind: SampleKind, where: Where) -> SpoonSample:
+    async def _take(self, kind: SampleKind, where: Where, scoop: int = -1) -> SpoonSample:
         frame = await capture_spoon(self.driver)
         grams, grains = await self._grams()
-        sample = SpoonSample(kind, where, grams, grains, frame.rgb)
+        sample = SpoonSample(kind, where, grams, grains, frame.rgb, scoop)
         self.samples.append(sample)
         return sample
 
@@ -332,6 +342,50 @@ class SpoonCollector:
         self._where = "above_bowl"
         return full, await self._take("tipped", "above_bowl")
 
+    async def real_scoop(self, demo: ScoopDemo, index: int) -> list[SpoonSample]:
+        """One scoop as the feed flow makes it, imaged where the flow looks at it, each image with the
+        grams truly on the spoon: after the lift above the bowl (the flow's verify), in front of the
+        mouth before the bite (what the person gets: grains may roll off on the way), then tipped out
+        over the bowl and looked at again above the bowl and at the mouth (the flow's "bite taken")."""
+        plan, poses = self.plan, self.poses
+        await self._go(self._check_pose("above_bowl"), 1.0)
+        # The flow lowers the next scoop point after a short scoop (poses.scoop_deeper_m), up to the
+        # food depth: scoop at a random depth in that range too.
+        point = scoop_point(poses, self.rng) - np.array([0.0, 0.0, self.rng.uniform(0.0, plan.max_sink_m)])
+        await replay_demo(self.driver, demo, point, slowdown=plan.scoop_slowdown)
+        await self._go(self._check_pose("above_bowl"), 1.0)
+        await hold(self.driver, 0.2)
+        taken = [await self._take("scooped", "above_bowl", index)]
+        await self._go(self._check_pose("mouth"), plan.to_mouth_s)
+        await hold(self.driver, 0.3)
+        taken.append(await self._take("scooped", "mouth", index))
+        await self._go(poses.above_bowl, plan.to_mouth_s)
+        await self._go(tipped(poses.above_bowl), 1.0)
+        await hold(self.driver, 0.5)
+        await self._go(self._check_pose("above_bowl"), 1.0)
+        taken.append(await self._take("tipped", "above_bowl", index))
+        await self._go(self._check_pose("mouth"), plan.to_mouth_s)
+        await hold(self.driver, 0.3)
+        taken.append(await self._take("empty", "mouth", index))
+        self._where = "mouth"
+        return taken
+
+    async def collect_scoops(
+        self, count: int, demo: ScoopDemo | None = None, progress: Callable[[str], None] | None = None
+    ) -> SpoonDataset:
+        """``count`` real scoops (``real_scoop``): the dataset the fitted spoon models come from."""
+        started = time.perf_counter()
+        await self.driver.arm.enable()
+        calibration = await self.calibration_image()
+        demo = demo or load_scoop_demo()
+        for i in range(count):
+            taken = await self.real_scoop(demo, i)
+            if progress:
+                progress(
+                    f"{self.food}: scoop {i + 1}/{count}: {taken[0].grams:.2f} g, {taken[1].grams:.2f} g"
+                )
+        return SpoonDataset(self.food, calibration, tuple(self.samples), time.perf_counter() - started)
+
     async def collect(self, progress: Callable[[str], None] | None = None) -> SpoonDataset:
         started = time.perf_counter()
         await self.driver.arm.enable()
@@ -353,3 +407,155 @@ class SpoonCollector:
             for _ in range(count):
                 await self.empty(where)
         return SpoonDataset(self.food, calibration, tuple(self.samples), time.perf_counter() - started)
+
+
+# ------------------------------------------------------------------------ real scoops, in parallel
+
+
+def _turned(demo: ScoopDemo, turn: FloatArray) -> ScoopDemo:
+    """The demo turned by ``turn`` (base frame), sign-continuous, as feedd.flows.feed.Bowl.demo turns it
+    for a taught bowl (not imported from there: the flows are being edited while collections run)."""
+    from feedd.motion.rotations import matrix_to_quat, quat_to_matrix
+
+    quaternions = np.array([matrix_to_quat(turn @ quat_to_matrix(q)) for q in demo.quaternions])
+    for i in range(1, len(quaternions)):
+        if float(quaternions[i] @ quaternions[i - 1]) < 0.0:
+            quaternions[i] = -quaternions[i]
+    return ScoopDemo(demo.times, demo.positions @ turn.T, quaternions, demo.rate_hz, demo.frame)
+
+
+def check_poses(food: str) -> tuple[SpoonPoses, ScoopDemo]:
+    """The controller's check poses and scoop for the bowl that holds ``food``: the feeding bowl (rice,
+    peanuts), or the taught bowl of config poses.bowls with that food, its demo turned to its heading."""
+    from feedd.config import load_config
+    from feedd.motion.delivery import DeliveryGeometry, pose_in_front
+    from feedd.motion.rotations import pose_matrix, quat_to_matrix
+
+    config = load_config(environ={})
+    p = config.poses
+    distance = config.meal.distance_to_mouth_m
+    position, quaternion = pose_in_front(
+        p.delivery_fallback, distance, DeliveryGeometry(distance_to_mouth=distance)
+    )
+    mouth = pose_matrix(position, quaternion)
+    calibration = pose_matrix(np.array(p.spoon_calibration), np.array(p.spoon_calibration_quaternion))
+    demo = load_scoop_demo()
+    if food in ("rice", "peanuts"):
+        poses = SpoonPoses(
+            calibration=calibration,
+            above_bowl=pose_matrix(np.array(p.above_bowl), np.array(p.above_bowl_quaternion)),
+            mouth=mouth,
+            scoop_centre=np.array(p.bowl_scoop_center),
+            scoop_rectangle=p.scoop_rectangle_m,
+            scoop_yaw=p.scoop_rectangle_yaw_rad,
+        )
+        return poses, demo
+    bowl = next((b for b in p.bowls if b.food == food), None)
+    if bowl is None:
+        raise DriverError(f"no taught bowl holds {food!r}")
+    turn = (
+        quat_to_matrix(np.array(bowl.above_quaternion)) @ quat_to_matrix(np.array(p.above_bowl_quaternion)).T
+    )
+    heading = quat_to_matrix(np.array(bowl.above_quaternion))[:, 0]
+    poses = SpoonPoses(
+        calibration=calibration,
+        above_bowl=pose_matrix(np.array(bowl.above), np.array(bowl.above_quaternion)),
+        mouth=mouth,
+        scoop_centre=np.array(bowl.scoop_center),
+        scoop_rectangle=bowl.scoop_rectangle_m,
+        scoop_yaw=math.atan2(float(heading[1]), float(heading[0])),
+    )
+    return poses, _turned(demo, turn)
+
+
+def scoop_settings(food: str) -> dict[str, object]:
+    """collector_settings for a real-scoop collection: a food of a taught bowl (peas) is in the second
+    bowl beside the feeding bowl's rice, as in ``feedd demo --food peas``."""
+    return collector_settings(food if food in ("rice", "peanuts") else "rice")
+
+
+async def _collect_scoops(food: str, seed: int, scoops: int) -> tuple[SpoonDataset, str]:
+    from feedd.drivers.protocol import DriverOptions
+    from feedd.eval.spoon_data import camera_key
+    from sim.driver import create_driver
+
+    poses, demo = check_poses(food)
+    driver = await create_driver(DriverOptions(realtime=False, seed=seed, settings=scoop_settings(food)))
+    try:
+        collector = SpoonCollector(driver, poses, CollectionPlan(), seed=seed)
+        collector.food = food
+        dataset = await collector.collect_scoops(scoops, demo)
+        frame = await capture_spoon(driver)
+        return dataset, camera_key(frame.intrinsics)
+    finally:
+        await driver.close()
+
+
+def collect_scoops_to(folder: str, food: str, seed: int, scoops: int) -> str:
+    """Collect ``scoops`` real scoops of ``food`` at sim ``seed`` into a file of ``folder`` (a worker:
+    importable, picklable arguments); an existing file is the cache and is not collected again."""
+    import asyncio
+
+    from feedd.eval.spoon_data import ScoopImages, scoop_file
+
+    existing = sorted(Path(folder).glob(f"{food}-*-seed{seed}-n{scoops}.npz"))
+    if existing:
+        return str(existing[0])
+    dataset, camera = asyncio.run(_collect_scoops(food, seed, scoops))
+    images = ScoopImages(
+        food=food,
+        seed=seed,
+        camera=camera,
+        calibration_rgb=dataset.calibration_rgb,
+        images=np.array(dataset.images()),
+        grams=dataset.grams(),
+        kinds=np.array([s.kind for s in dataset.samples]),
+        wheres=np.array([s.where for s in dataset.samples]),
+        scoops=np.array([s.scoop for s in dataset.samples], dtype=np.int64),
+        wall_s=dataset.wall_s,
+    )
+    path = scoop_file(Path(folder), food, seed, scoops, camera)
+    images.save(path)
+    return str(path)
+
+
+def collect_parallel(
+    folder: Path, foods: list[str], seeds: list[int], scoops: int, workers: int = 2
+) -> list[str]:
+    """Every (food, seed) collection in worker processes (forkserver, as the sim's own physics process
+    starts), with a progress bar; the files already in ``folder`` are the cache."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    from tqdm import tqdm
+
+    jobs = [(food, seed) for seed in seeds for food in foods]
+    context = multiprocessing.get_context("forkserver")
+    paths = []
+    with ProcessPoolExecutor(max_workers=max(1, min(workers, len(jobs))), mp_context=context) as pool:
+        futures = [pool.submit(collect_scoops_to, str(folder), food, seed, scoops) for food, seed in jobs]
+        for future in tqdm(as_completed(futures), total=len(futures), desc="scoop files"):
+            paths.append(future.result())
+    return sorted(paths)
+
+
+def main() -> None:
+    import argparse
+
+    from feedd.eval.spoon_data import scoop_folder
+
+    parser = argparse.ArgumentParser(description="Collect real sim scoops with their true grams")
+    parser.add_argument("--foods", nargs="+", default=["rice", "peanuts", "peas"])
+    parser.add_argument("--seeds", nargs="+", type=int, default=[1, 2])
+    parser.add_argument("--scoops", type=int, default=10, help="scoops per food and seed")
+    parser.add_argument("--out", type=Path, default=None, help="default: the cache's spoon_scoops/")
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    for path in collect_parallel(
+        args.out or scoop_folder(), args.foods, args.seeds, args.scoops, args.workers
+    ):
+        print(path)
+
+
+if __name__ == "__main__":
+    main()

@@ -9,7 +9,8 @@ food changes the hues inside the mask, so the correlation falls as food is added
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import cv2
@@ -18,7 +19,7 @@ from numpy.typing import NDArray
 
 from feedd.drivers.protocol import FloatArray
 from feedd.errors import BadInput
-from feedd.vision.spoon_models import GramsRegression, LogisticModel
+from feedd.vision.spoon_models import GramsRegression, LogisticModel, SpoonModel, load_spoon_model
 
 OPENCV_HUE_RANGE = 180  # OpenCV stores 8-bit hue as degrees / 2
 
@@ -90,6 +91,11 @@ class SpoonCheckParams:
     # one half at 0.8, close to the empty spoon's own histogram.
     empty_logit_intercept: float = -12.0
     empty_logit_slope: float = 15.0
+    # Set by a fitted model (with_model): its coefficients hold only for the histogram bins and the
+    # image size it was fitted at, and check_spoon refuses a calibration of others.
+    grams_feature: str = "correlation"  # what the grams line is linear in (GramsRegression.feature)
+    model_bins: int | None = None
+    model_image_size: tuple[int, int] | None = None  # width, height
 
     @classmethod
     def from_models(
@@ -97,9 +103,38 @@ class SpoonCheckParams:
     ) -> SpoonCheckParams:
         return cls(threshold, grams.intercept, grams.slope, empty.intercept, empty.slope)
 
+    def with_model(self, model: SpoonModel, *, empty_logistic: bool = False) -> SpoonCheckParams:
+        """These params with a fitted model's grams line (what the dashboard shows per bite); the
+        threshold (the meal's setting, moved by more/less) stays. The model's empty-spoon logistic only
+        with ``empty_logistic``: it decides when a bite was taken, and the shipped models' logistic was
+        fitted on 10 scoops per food (73-87 % on their splits, bench/fit_spoon.py), fewer than the
+        config's, so the daemon keeps the config's until a model is fitted on more."""
+        width, _, rest = model.camera.partition("x")
+        height = rest.partition("-")[0]
+        size = (int(width), int(height)) if width.isdigit() and height.isdigit() else None
+        empty = model.empty if empty_logistic else self.empty
+        return replace(
+            self,
+            grams_intercept=model.grams.intercept,
+            grams_slope=model.grams.slope,
+            grams_feature=model.grams.feature,
+            empty_logit_intercept=empty.intercept,
+            empty_logit_slope=empty.slope,
+            model_bins=model.hist_bins,
+            model_image_size=size,
+        )
+
+    def for_food(
+        self, food: str, folder: Path | None = None, *, empty_logistic: bool = False
+    ) -> SpoonCheckParams:
+        """With the fitted model of ``food`` (feedd/data/spoon_<food>.json) when there is one, else
+        unchanged; a malformed model file is refused (SpoonModelError, with the reason)."""
+        model = load_spoon_model(food, folder=folder)
+        return self if model is None else self.with_model(model, empty_logistic=empty_logistic)
+
     @property
     def grams(self) -> GramsRegression:
-        return GramsRegression(self.grams_intercept, self.grams_slope)
+        return GramsRegression(self.grams_intercept, self.grams_slope, feature=self.grams_feature)
 
     @property
     def empty(self) -> LogisticModel:
@@ -256,6 +291,17 @@ def check_spoon(
     cal: SpoonCalibration, rgb: NDArray[np.uint8], params: SpoonCheckParams | None = None
 ) -> SpoonCheck:
     params = params or SpoonCheckParams()
+    if params.model_bins is not None and params.model_bins != cal.bins:
+        raise BadInput(
+            f"the spoon model was fitted on {params.model_bins} histogram bins, the calibration has "
+            f"{cal.bins}: set vision.spoon.hist_bins = {params.model_bins} or refit"
+        )
+    if params.model_image_size is not None and params.model_image_size != cal.image_shape[::-1]:
+        width, height = params.model_image_size
+        raise BadInput(
+            f"the spoon model was fitted on {width}x{height} spoon images, this camera gives "
+            f"{cal.image_shape[1]}x{cal.image_shape[0]}: refit it for this camera (bench/fit_spoon.py)"
+        )
     histogram = spoon_histogram(cal, rgb)
     correlation = histogram_correlation(cal.histogram, histogram)
     empty_probability = params.empty.probability_of(correlation)

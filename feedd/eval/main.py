@@ -1,0 +1,50 @@
+"""``feedd eval NAME``: plan the runs, run them in parallel, write the page."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from feedd.errors import BadInput
+from feedd.eval.registry import EvalOptions, evaluations, get_evaluation
+from feedd.eval.report import write_report
+from feedd.eval.runner import run_plan
+
+DEFAULT_OUT = Path("docs/results")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("name", nargs="?", help="which evaluation; none: list them")
+    parser.add_argument("--runs", type=int, default=None, help="runs (each evaluation says what a run is)")
+    parser.add_argument("--seed", type=int, default=1, help="first seed; run i uses seed + i")
+    parser.add_argument(
+        "--out", type=Path, default=DEFAULT_OUT, help="folder for NAME.md, NAME.png, NAME.json"
+    )
+    parser.add_argument("--workers", type=int, default=2, help="worker processes (0: in this process)")
+    parser.add_argument("--ray", default=None, help="a Ray cluster's address (or FEEDD_RAY_ADDRESS)")
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    if not args.name:
+        for name, e in sorted(evaluations().items()):
+            print(f"{name:16s} {e.title} ({e.source}; default --runs {e.default_runs})")
+        return 0
+    try:
+        evaluation = get_evaluation(args.name)
+        options = EvalOptions(
+            runs=evaluation.default_runs if args.runs is None else args.runs,
+            seed=args.seed,
+            out=args.out,
+            workers=args.workers,
+            ray_address=args.ray,
+        )
+        plan = evaluation.plan(options)
+        results = run_plan(evaluation.run, plan, options.workers, options.ray_address, evaluation.name)
+        paths = write_report(evaluation, options, plan, results, evaluation.report(options, plan, results))
+    except BadInput as err:
+        print(f"feedd eval: {err.message}", file=sys.stderr)
+        return 2
+    for path in paths:
+        print(path)
+    return 0

@@ -1,0 +1,72 @@
+"""Writes an evaluation's page: NAME.md (the tables, the command that reproduces them, the notes),
+NAME.png beside it (matplotlib, Agg backend: no display) and NAME.json (the runs' raw results)."""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from feedd.eval.registry import EvalOptions, Evaluation, Report, RunKwargs, RunResult
+
+
+def command_line(evaluation: Evaluation, options: EvalOptions) -> str:
+    """The exact command that gives these figures again (Ray or not, the runs are the same)."""
+    return f"feedd eval {evaluation.name} --runs {options.runs} --seed {options.seed} --out {options.out}"
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if hasattr(value, "tolist"):
+        return _jsonable(value.tolist())
+    return value
+
+
+def markdown(evaluation: Evaluation, options: EvalOptions, report: Report) -> str:
+    lines = [f"## {evaluation.name}: {evaluation.title}", "", f"Reproduces: {evaluation.source}.", ""]
+    lines += ["```", command_line(evaluation, options), "```", ""]
+    for caption, table in report.tables:
+        lines += [f"**{caption}**", "", table.markdown(), ""]
+    lines += [f"![{evaluation.name}]({evaluation.name}.png)", ""]
+    lines += [f"- {note}" for note in report.notes]
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def write_report(
+    evaluation: Evaluation,
+    options: EvalOptions,
+    plan: Sequence[RunKwargs],
+    results: Sequence[RunResult],
+    report: Report,
+) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")  # before pyplot is imported anywhere: no display on a server or in CI
+    options.out.mkdir(parents=True, exist_ok=True)
+    md = options.out / f"{evaluation.name}.md"
+    png = options.out / f"{evaluation.name}.png"
+    raw = options.out / f"{evaluation.name}.json"
+    report.plot(png)
+    md.write_text(markdown(evaluation, options, report), encoding="utf-8")
+    document = {
+        "evaluation": evaluation.name,
+        "command": command_line(evaluation, options),
+        "figures": report.figures,
+        "runs": [{"kwargs": k, "result": r} for k, r in zip(plan, results, strict=True)],
+    }
+    raw.write_text(json.dumps(_jsonable(document), indent=1) + "\n", encoding="utf-8")
+    return [md, png, raw]
+
+
+def fmt(value: float | None, digits: int = 2, unit: str = "") -> str:
+    """A figure for a table cell: n/a for a missing one."""
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "n/a"
+    return f"{value:.{digits}f}{unit}"
