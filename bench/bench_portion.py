@@ -15,11 +15,16 @@ the sim's spoon camera shows, so the crop to the mask helps it less); the 3D fra
 the sim's spoon-camera pose (sim/spoon.py) onto a 4 cm x 3 cm bowl holding a spherical cap of food.
 Medians hide other processes' load on a shared machine; the load average is printed with them.
 
+``--stop N`` measures the stop latency in the real feed flow (the daemon in lockstep, portion control
+on, ``--portion 2d|3d``, ``--bite-grams``): for each of N bites, from the spoon frame whose estimate
+reached the target to the stop (the scoop's goal frozen: sim time, and the estimator's wall time per
+frame, which a real robot adds), and on to the spoon standing still (its tool point moving under
+1 mm/s), with how far the spoon went after the crossing frame.
+
 ``--sim N`` checks both estimators in the real sim (about 2 s of wall time a sample): the spoon held
 where the controller checks it above the bowl, N times a random number of grains from the pile laid
 on it (sim/spoon_dataset.py), and ``--scoops K`` real scoops (the demo replayed at 1/5 speed, about
-20 s each). The spoon camera has no depth yet (sim/scene.py), so the bench renders the same camera
-with depth itself (sim/cameras.py's renderer, same pose, size and field of view). f2D and f3D are
+20 s each), rendered by the spoon camera's own spec (it gives depth now: sim/scene.py). f2D and f3D are
 fitted on the even samples and judged on the odd ones: the mean relative error in grams.
 """
 
@@ -40,7 +45,7 @@ import scipy
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from feedd.drivers.protocol import Driver, Frame
+from feedd.drivers.protocol import Driver, FloatArray, Frame
 from feedd.errors import BadInput
 from feedd.vision.portion import (
     VolumeMethod,
@@ -112,8 +117,6 @@ SPOON_CYLINDER_IN_TOOL = ((0.001, 0.0, 0.008), (0.0, 0.0, 1.0), 0.024, 0.024)  #
 
 async def sim_samples(food: str, count: int, scoops: int, seed: int) -> list[tuple[str, float, Frame]]:
     """(kind, true grams, RGB-D frame) of the spoon above the bowl, empty first."""
-    from bench.fit_spoon import check_poses
-    from feedd.config import load_config
     from feedd.drivers.protocol import DriverOptions
     from feedd.motion.scoop import load_scoop_demo
     from sim import operations
@@ -123,6 +126,7 @@ async def sim_samples(food: str, count: int, scoops: int, seed: int) -> list[tup
     from sim.spoon_dataset import (
         CollectionPlan,
         SpoonCollector,
+        check_poses,
         collector_settings,
         hold,
         lift_onto_spoon,
@@ -131,8 +135,7 @@ async def sim_samples(food: str, count: int, scoops: int, seed: int) -> list[tup
         tipped,
     )
 
-    config = load_config(environ={})
-    poses = check_poses(config.poses, config.meal.distance_to_mouth_m)
+    poses, _ = check_poses(food)
     driver = await create_driver(DriverOptions(realtime=False, seed=seed, settings=collector_settings(food)))
     spoon = config_spoon_camera(driver)
     spec = CameraSpec("spoon", spoon[0], spoon[1], spoon[2], near=0.01, far=1.5, with_depth=True)
@@ -236,6 +239,87 @@ def bench_sim(food: str, count: int, scoops: int, seed: int, repeats: int) -> No
     )
 
 
+async def stop_latency(bites: int, seed: int, portion: str, bite_grams: float) -> None:
+    """The stop latency of portion-controlled scoops in the real feed flow (see the module's doc)."""
+    import tempfile
+
+    from feedd.commands import Command, CommandKind, CommandSource
+    from feedd.config import load_config
+    from feedd.daemon import Daemon
+    from feedd.events import Event, EventKind
+    from feedd.flows import State
+
+    with tempfile.TemporaryDirectory() as data_dir:
+        config = load_config(
+            environ={},
+            overrides={
+                "driver": {"realtime": False, "seed": seed},
+                # The longest watchdog the config takes: on a loaded 2-core machine the default 0.25 s
+                # tripped while the daemon waited for the CPU; this measures the stop, in sim time.
+                "control": {"watchdog_s": 1.0},
+                "meal": {"portion": portion, "bite_grams": bite_grams, "autonomy": "bite"},
+                "store": {"data_dir": data_dir},
+                "inputs": {"udp": {"enabled": False}, "lsl": {"enabled": False}},
+            },
+        )
+        daemon = Daemon(config)
+        await daemon.start()
+        events: list[Event] = []
+        detach = daemon.bus.listen(events.append)
+        controller = daemon.controller
+        track: list[tuple[float, str, FloatArray]] = []
+        tick = 1.0 / config.control.tick_hz
+        try:
+            await daemon.submit(Command(CommandKind.START_MEAL, CommandSource.CLI))
+            while sum(e.kind is EventKind.BITE for e in events) < bites:
+                assert controller.state is not State.FAULT, controller.fault_message
+                motion = controller.motion
+                q = controller.driver.arm.joint_state().positions
+                track.append(
+                    (
+                        controller.clock.now(),
+                        motion.name if motion else "",
+                        controller.kin.tool_pose(q)[:3, 3],
+                    )
+                )
+                if controller.state is State.AWAITING_GO or (
+                    controller.state is State.IDLE and controller.meal
+                ):
+                    await daemon.submit(Command(CommandKind.GO, CommandSource.CLI))
+                await controller.timers.next_tick()
+        finally:
+            detach()
+            await daemon.stop()
+    stops = [e.data for e in events if e.kind is EventKind.PERCEPTION and e.data.get("action") == "stop"]
+    scoops = [e.data for e in events if e.kind is EventKind.SCOOP]
+    print(
+        f"Stop latency, real feed flow, portion {portion}, {bite_grams} g, seed {seed}: "
+        f"{len(scoops)} scoops, {len(stops)} stopped by the estimate (control tick {1000 * tick:.1f} ms)"
+    )
+    print(f"  {'frame->stop':>12} {'stop->still':>12} {'travel':>8} {'est g':>6} {'true g':>7}")
+    times = np.array([t for t, _, _ in track])
+    stopped = [s for s in scoops if s.get("portion_stopped")]
+    for stop, scoop in zip(stops, stopped, strict=False):
+        crossed = stop["frame_stamp"]
+        decided = crossed + stop["stop_latency_s"]
+        i = int(np.searchsorted(times, crossed))
+        still = None
+        for k in range(i + 1, len(track)):
+            speed = float(np.linalg.norm(track[k][2] - track[k - 1][2])) / tick
+            if times[k] >= decided and speed < 0.001:
+                still = times[k]
+                break
+        end = int(np.searchsorted(times, still if still is not None else decided))
+        travel = max(float(np.linalg.norm(track[k][2] - track[i][2])) for k in range(i, max(i + 1, end + 1)))
+        truth = scoop.get("true_grams")
+        print(
+            f"  {1000 * stop['stop_latency_s']:>9.1f} ms "
+            f"{'' if still is None else f'{1000 * (still - decided):>9.1f} ms'} {1000 * travel:>5.1f} mm "
+            f"{stop['estimated_grams']:>6.2f} {truth if truth is not None else float('nan'):>7.2f}"
+        )
+    print("  (sim time; the estimate itself takes the per-frame wall time above on a real robot)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -246,6 +330,9 @@ def main() -> None:
         "--sim", type=int, default=0, metavar="N", help="check in the real sim with N samples"
     )
     parser.add_argument("--scoops", type=int, default=0, help="real scoops in the --sim check")
+    parser.add_argument("--stop", type=int, default=0, metavar="N", help="stop latency over N real bites")
+    parser.add_argument("--portion", choices=["2d", "3d", "auto"], default="2d")
+    parser.add_argument("--bite-grams", type=float, default=4.0)
     parser.add_argument("--food", default="rice")
     parser.add_argument("--seed", type=int, default=5)
     args = parser.parse_args()
@@ -257,6 +344,11 @@ def main() -> None:
         f"scipy {scipy.__version__}; {os.cpu_count()} cores, load average {load:.1f}; "
         f"medians of {args.repeats} runs"
     )
+    if args.stop > 0:
+        import asyncio
+
+        asyncio.run(stop_latency(args.stop, args.seed, args.portion, args.bite_grams))
+        return
     if args.sim > 0:
         bench_sim(args.food, args.sim, args.scoops, args.seed, min(args.repeats, 50))
         return

@@ -162,6 +162,8 @@ def _summary(
         "food": meal.summary.food if meal is not None else config.driver.settings.get("food", "rice"),
         "seed": config.driver.seed,
         "autonomy": config.meal.autonomy.value,
+        "portion": config.meal.portion.value,
+        "bite_grams_target": config.meal.bite_grams if config.meal.portion.value != "off" else None,
         "bites": len(bites),
         "bites_taken": len(taken),
         "grams_per_bite_true": round(statistics.mean(true_g), 2) if true_g else None,
@@ -190,6 +192,13 @@ def _summary(
                 "estimated_grams": b.get("estimated_grams"),
                 "rescoops": b["rescoops"],
                 "bowl": b.get("bowl"),
+                # portion control: the setting, the estimator that ran (2d after a 3D fallback), the
+                # target, whether the estimate stopped the scoop, and any fallback in words
+                "portion": b.get("portion") or "off",
+                "portion_mode": b.get("portion_mode") or None,
+                "target_grams": b.get("target_grams"),
+                "portion_stopped": b.get("portion_stopped"),
+                "portion_note": b.get("portion_note") or None,
                 "mouth_error_m": b.get("mouth_error_m"),
                 "estimate_error_m": b.get("estimate_error_m"),
             }
@@ -246,6 +255,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     }
     if args.autonomy:
         overrides["meal"] = {"autonomy": args.autonomy}
+    if args.portion is not None:  # portion control: checked against the food's range with the config
+        overrides.setdefault("meal", {})["portion"] = args.portion
+    if args.bite_grams is not None:
+        overrides.setdefault("meal", {})["bite_grams"] = args.bite_grams
     if args.flow != "feed":
         return _flow_demo(args, overrides)
     config = _config_from_args(args, overrides)
@@ -525,6 +538,15 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
     )
     demo.add_argument("--autonomy", choices=["step", "bite", "auto"], default=None)
+    demo.add_argument(
+        "--portion",
+        choices=["off", "2d", "3d", "auto"],
+        default=None,
+        help="portion control: stop each scoop when the spoon camera's estimate reaches --bite-grams",
+    )
+    demo.add_argument(
+        "--bite-grams", type=float, default=None, help="the bite size portion control scoops to, g"
+    )
     demo.add_argument("--config", default=None)
     demo.add_argument("--data-dir", default=None)
     demo.set_defaults(func=cmd_demo)
@@ -567,6 +589,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     calibrate.add_argument("--ball-radius", type=float, default=0.025, help="robot: m")
     calibrate.set_defaults(func=cmd_calibrate)
+
+    from feedd.eval.main import add_arguments as add_eval_arguments
+    from feedd.eval.main import run_eval
+
+    evaluate = sub.add_parser("eval", help="reproduce a paper's table in the sim (no name: list them)")
+    add_eval_arguments(evaluate)
+    evaluate.set_defaults(func=run_eval)
     return parser
 
 

@@ -32,7 +32,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from feedd.config_problems import KeyProblems, is_loopback_host, raise_problems
 from feedd.drivers.registry import DriverDeclaration, load_driver_declaration
-from feedd.errors import ConfigError
+from feedd.errors import ConfigError, FeeddError
 from feedd.inputs.settings import InputsConfig
 
 DEFAULT_CONFIG_PATH = Path(__file__).resolve().parent.parent / "config" / "default.toml"
@@ -63,6 +63,13 @@ class SpoonTilt(StrEnum):
     NONE = "none"  # the spoon stays level at the mouth
     AFTER = "after"  # tilts after spoon_tilt_after_s at the mouth without a bite
     ON_GO = "on_go"  # tilts when the person says go at the mouth (a second go takes the spoon back)
+
+
+class PortionControl(StrEnum):
+    OFF = "off"  # the spoon check after the scoop decides (re-scoop when short)
+    AREA_2D = "2d"  # stop the scoop at the target by the food's area on the spoon (the portion paper)
+    VOLUME_3D = "3d"  # stop it by the food's volume from the spoon camera's depth
+    AUTO = "auto"  # 2D or 3D by the scoop speed (Fig. 7's crossover) and whether the food is heaped
 
 
 class ScoopPolicy(StrEnum):
@@ -192,6 +199,25 @@ class MealSettings(Strict):
     )
     bite_timeout_s: float = Field(
         20.0, ge=2.0, le=300.0, description="Seconds at the mouth without a bite before the spoon goes back."
+    )
+    portion: PortionControl = Field(
+        PortionControl.OFF,
+        description="Portion control: off, 2d, 3d or auto. On, the scoop stops while it is being made "
+        "when the spoon camera's estimate reaches bite_grams (the portion-control paper's Eq. 3).",
+    )
+    bite_grams: float = Field(
+        5.0,
+        gt=0.0,
+        le=50.0,
+        description="The bite size portion control scoops to, g (the feeding paper's rice bite is about "
+        "4.8 g). A target outside what the spoon holds of the food (its fitted range) is refused.",
+    )
+    portion_speed_mps: float = Field(
+        0.015,
+        ge=0.005,
+        le=0.05,
+        description="Eq. 3's constant scoop speed V with portion control on, m/s (the paper: 10-30 mm/s; "
+        "2D is steadier above its 12.6 mm/s crossover, 3D below). The calibration was fitted at 15 mm/s.",
     )
     spoon_tilt: SpoonTilt = Field(
         SpoonTilt.NONE,
@@ -505,8 +531,44 @@ class MouthTrackerConfig(Strict):
     )
 
 
+class PortionVisionConfig(Strict):
+    """Portion control's spoon geometry and rates (the calibrations per food: feedd/data/portion_*.json)."""
+
+    rate_hz: float = Field(
+        30.0,
+        gt=0.0,
+        le=60.0,
+        description="Spoon camera rate while a portion-controlled scoop is made, Hz (the paper: 2D at "
+        "60 Hz, 3D at 10 Hz; each frame is also a render in the sim).",
+    )
+    max_frame_age_s: float = Field(
+        0.3,
+        gt=0.0,
+        le=2.0,
+        description="With no new spoon frame for this long the scoop stops where it is, s: it must not "
+        "go on scooping blind past the target.",
+    )
+    cylinder_center_in_tool: Vec3 = Field(
+        (0.001, 0.0, 0.008),
+        description="Eq. 6's cylinder around the spoon head: its centre in the tool frame, m.",
+    )
+    cylinder_radius_m: float = Field(0.024, gt=0.0, le=0.2, description="Eq. 6's cylinder radius, m.")
+    cylinder_height_m: float = Field(0.024, gt=0.0, le=0.2, description="Eq. 6's cylinder height, m.")
+    heaped_relief_m: float = Field(
+        0.015,
+        gt=0.0,
+        le=0.2,
+        description="auto: food whose relief around the scoop point (scene depth) exceeds this is a heap "
+        "and goes to 3D, m (the spoon's bowl is about 1 cm deep).",
+    )
+    crossover_speed_mps: float = Field(
+        0.0126, gt=0.0, le=0.1, description="auto: 2D above this scoop speed, 3D below (the paper's Fig. 7)."
+    )
+
+
 class VisionConfig(Strict):
     spoon: SpoonVisionConfig = SpoonVisionConfig()
+    portion: PortionVisionConfig = PortionVisionConfig()
     mouth_tracker: MouthTrackerConfig = MouthTrackerConfig()
     scene_rate_hz: float = Field(
         5.0, ge=0.0, le=60.0, description="Scene camera rate while tracking the mouth, Hz."
@@ -609,8 +671,42 @@ class Config(Strict):
                     problems.append((f"poses.bowls[{i}].{name}", why))
         if not any(path == "poses.delivery_fallback" for path, _ in problems):
             problems += _fallback_delivery_problems(self)
+        problems += _bite_size_problems(self)
         raise_problems(problems)
         return self
+
+
+def _bite_size_problems(config: Config) -> list[tuple[str, str]]:
+    """With portion control on, the bite size must be one the spoon holds of the sim's food (its fitted
+    range). A driver that names no food is checked when the meal starts, against the food it reports."""
+    if config.meal.portion is PortionControl.OFF:
+        return []
+    from feedd.vision.portion.stored import load_food_portion  # vision is not config's business otherwise
+
+    food = config.driver.settings.get("food", "rice" if config.driver.name == "pybullet" else None)
+    if not isinstance(food, str):
+        return []
+    try:
+        stored = load_food_portion(food)
+    except ConfigError as err:
+        return [("meal.portion", err.message)]
+    if stored is None:
+        return [("meal.portion", f"no portion calibration for {food}: fit one with bench/fit_portion.py")]
+    try:
+        stored.check_target(config.meal.bite_grams, portion_mode_of(config.meal.portion))
+    except FeeddError as err:
+        return [("meal.bite_grams", err.message)]
+    return []
+
+
+def portion_mode_of(portion: PortionControl) -> Any:
+    """The estimator a setting asks for (a ``PortionMode``), or None for auto (either may run)."""
+    from feedd.vision.portion.control import PortionMode
+
+    return {
+        PortionControl.AREA_2D: PortionMode.AREA_2D,
+        PortionControl.VOLUME_3D: PortionMode.VOLUME_3D,
+    }.get(portion)
 
 
 def _vec(point: Sequence[float]) -> str:

@@ -88,9 +88,10 @@ def workspace_camera_spec(settings: SimSettings) -> CameraSpec:
 
 def spoon_camera_spec(settings: SimSettings) -> CameraSpec:
     cam = settings.spoon_camera
-    # The bowl is 9 cm from the lens; a 1 cm near plane keeps depth precision where it matters.
+    # The bowl is 9 cm from the lens; a 1 cm near plane keeps depth precision where it matters. Depth
+    # is portion control's 3D volume (TinyRenderer computes the buffer anyway: it costs a copy).
     return CameraSpec(
-        "spoon", cam.width, cam.height, cam.vertical_fov_deg, near=0.01, far=1.5, with_depth=False
+        "spoon", cam.width, cam.height, cam.vertical_fov_deg, near=0.01, far=1.5, with_depth=cam.depth
     )
 
 

@@ -50,6 +50,10 @@ class SpoonCameraSettings(SceneCameraSettings):
         default=10.0, ge=0.0, le=60.0, description="frames per second of sim time; 0 stops it"
     )
     vertical_fov_deg: float = Field(default=60.0, gt=5.0, lt=150.0, description="degrees")
+    depth: bool = Field(
+        default=True,
+        description="render depth too (portion control's 3D volume); false: an RGB-only spoon camera",
+    )
 
 
 class WorkspaceCameraSettings(SceneCameraSettings):

@@ -208,8 +208,8 @@ async def test_spoon_camera_follows_the_hand_and_sees_the_blue_spoon() -> None:
     try:
         await driver.clock.advance(0.15)
         frame = driver.cameras["spoon"].latest()
-        assert frame is not None and frame.depth is None
-        assert frame.rgb.shape == (120, 160, 3)
+        assert frame is not None and frame.depth is not None  # depth: portion control's 3D volume
+        assert frame.rgb.shape == (120, 160, 3) and frame.depth.shape == (120, 160)
         rgb = frame.rgb.astype(int)
         blue = (rgb[:, :, 2] > 150) & (rgb[:, :, 0] < 100)
         assert blue[30:90, 50:110].mean() > 0.3, "the spoon's bowl fills the middle of the view"

@@ -8,8 +8,12 @@ per delivered (or abandoned) bite.
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+import logging
 import math
 import uuid
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any, ClassVar
@@ -17,21 +21,48 @@ from typing import Any, ClassVar
 import numpy as np
 
 from feedd.commands import Command, CommandKind
-from feedd.config import Autonomy, BowlPoses, PosesConfig, SpoonTilt
-from feedd.drivers.protocol import Arm, FloatArray, GroundTruth, ToolName
-from feedd.errors import SafetyFault
+from feedd.config import Autonomy, BowlPoses, MealSettings, PortionControl, PosesConfig, SpoonTilt
+from feedd.drivers.protocol import Arm, FloatArray, Frame, GroundTruth, ToolName
+from feedd.errors import BadInput, SafetyFault
 from feedd.events import EventKind
 from feedd.flows.tools import holding, take_spoon
 from feedd.motion.delivery import DeliveryGeometry, pose_in_front, tilt_goal, tracking_goal
 from feedd.motion.limits import SpeedProfile
 from feedd.motion.motion import GoalProvider, MotionResult, MotionStep, fixed_goal
 from feedd.motion.rotations import angle_between, matrix_to_quat, quat_to_matrix
-from feedd.motion.scoop import ScoopDemo, ScoopPointPolicy, ScoopReplay, choose_scoop_point, load_scoop_demo
+from feedd.motion.scoop import (
+    ScoopDemo,
+    ScoopPointPolicy,
+    ScoopReplay,
+    StoppableScoopGoal,
+    choose_scoop_point,
+    collection_window,
+    constant_speed_demo,
+    level_drag_demo,
+    lift_after_stop,
+    load_scoop_demo,
+)
 from feedd.runtime.context import Flow, FlowContext, FlowResult, Outcome, Step
 from feedd.runtime.machine import Core, StateSpec, Transition, transition
 from feedd.scene.resolve import food_refusal, food_words
 from feedd.store.records import ResumableMeal
 from feedd.vision.mouth import MouthEstimate
+from feedd.vision.portion import (
+    Cylinder,
+    EmptySpoonCloud,
+    ModeChoice,
+    PortionEstimator,
+    PortionMode,
+    PortionParams,
+    SpoonHeadMask,
+    choose_mode,
+    cylinder_in_camera,
+    empty_spoon_cloud,
+    food_is_heaped,
+    spoon_head_mask,
+)
+from feedd.vision.portion.control import PortionWatch, surface_heights_near
+from feedd.vision.portion.stored import FoodPortion, load_food_portion
 from feedd.vision.spoon import (
     SpoonCalibration,
     SpoonCalibrationParams,
@@ -40,6 +71,8 @@ from feedd.vision.spoon import (
     calibrate_spoon,
     check_spoon,
 )
+
+log = logging.getLogger(__name__)
 
 # The first motion from an unknown pose: near the face it crawls (a person may be right there).
 RECOVERY_NEAR_MPS = 0.03
@@ -111,6 +144,13 @@ class Scoop(FlowResult):
     truth: dict[str, Any] = field(default_factory=dict)
     food: str = ""  # what the bowl holds, and which bowl the scoop came from
     bowl: str = ""
+    # Portion control (empty / None when it is off): the mode asked for and the estimator that ran,
+    # the target, whether the estimate stopped the scoop, and any fallback said in words.
+    portion: str = ""
+    portion_mode: str = ""
+    target_grams: float | None = None
+    portion_stopped: bool | None = None
+    portion_note: str = ""
 
 
 @dataclass(frozen=True)
@@ -129,6 +169,11 @@ class Bite(FlowResult):
     truth: dict[str, Any] = field(default_factory=dict)
     food: str = ""  # what the bowl holds, and which bowl the bite came from
     bowl: str = ""
+    portion: str = ""  # as on Scoop: portion control's mode, estimator, target and fallback
+    portion_mode: str = ""
+    target_grams: float | None = None
+    portion_stopped: bool | None = None
+    portion_note: str = ""
 
 
 # ---------------------------------------------------------------------- ground truth (evaluation)
@@ -261,6 +306,30 @@ class MealRun:
     spoon_checked: bool = False
     bite_result: str = ""
     grams: list[float] = field(default_factory=list)
+    portion: PortionScoop | None = None  # the bite's last portion-controlled scoop
+
+
+@dataclass
+class PortionScoop:
+    """What portion control did on one scoop, for the Scoop and Bite results."""
+
+    requested: str  # the setting: 2d, 3d or auto
+    target_grams: float
+    choice: ModeChoice
+    mode_used: str = ""
+    stopped: bool = False
+    estimated_grams: float | None = None
+    note: str = ""
+    stop_latency_s: float | None = None  # from the frame that reached the target to the stop
+
+    def fields(self) -> dict[str, Any]:
+        return {
+            "portion": self.requested,
+            "portion_mode": self.mode_used or self.choice.mode.value,
+            "target_grams": round(self.target_grams, 2),
+            "portion_stopped": self.stopped,
+            "portion_note": self.note,
+        }
 
 
 def _rounded(v: FloatArray) -> list[float]:
@@ -281,7 +350,7 @@ class FeedFlow(Flow):
     )
     hold_cancel_to = S.RETREATING
     refusals = REFUSALS
-    options = frozenset({"probe", "scoop_demo", "resumable"})
+    options = frozenset({"probe", "scoop_demo", "resumable", "portions"})
 
     def __init__(
         self,
@@ -290,8 +359,15 @@ class FeedFlow(Flow):
         probe: TruthProbe | None = None,
         scoop_demo: ScoopDemo | None = None,
         resumable: ResumableMeal | None = None,
+        portions: Mapping[str, FoodPortion] | None = None,
     ) -> None:
         super().__init__(ctx)
+        # f2D / f3D per food: given (tests), else feedd/data/portion_<food>.json.
+        self._portions: dict[str, FoodPortion | None] = dict(portions or {})
+        # The spoon's static head mask and pcd_init, from the empty spoon at the calibration.
+        self.portion_spoon: tuple[SpoonHeadMask, EmptySpoonCloud | None, str] | None = None
+        # ... and over each bowl, from the first scoop of a bite (the spoon empty): what the scoop uses.
+        self._portion_spoon_over: dict[str, tuple[SpoonHeadMask, EmptySpoonCloud | None, str]] = {}
         self.probe = probe
         self.scoop_demo = scoop_demo or load_scoop_demo()
         self.resumable = resumable  # the meal a crash interrupted, offered by resume_meal
@@ -431,6 +507,14 @@ class FeedFlow(Flow):
     def _bite_size(self, kind: CommandKind) -> Outcome:
         if self.ctx.busy:
             return False, "the bite size changes between scoops, not during one", "robot_moving"
+        if self.ctx.settings.portion is not PortionControl.OFF:
+            # Portion control scoops to grams: more / less is half a gram, inside what the spoon holds.
+            grams = self.ctx.settings.bite_grams + (0.5 if kind is CommandKind.MORE else -0.5)
+            try:
+                self.ctx.update_settings({"bite_grams": round(grams, 2)})
+            except BadInput as exc:
+                return False, exc.message, exc.code
+            return True, "", "ok"
         # Lower correlation = more food: 0.02 is about 1 g on the fitted regression.
         delta = -0.02 if kind is CommandKind.MORE else 0.02
         threshold = float(np.clip(self.ctx.settings.spoon_threshold + delta, 0.05, 0.95))
@@ -627,6 +711,9 @@ class FeedFlow(Flow):
         frame = await ctx.fresh_frame("spoon", ctx.now())
         params = SpoonCalibrationParams(hist_bins=ctx.config.vision.spoon.hist_bins)
         self.spoon_cal = await ctx.off_loop(calibrate_spoon, frame.rgb, params)
+        # Only with portion control on: off, a meal does no more vision than before it existed.
+        if ctx.settings.portion is not PortionControl.OFF:
+            self.portion_spoon = await self._portion_spoon(frame)
         ctx.set_camera("spoon", 0.0)
         if self._bite_after_calibration:
             self._bite_after_calibration = False
@@ -660,13 +747,229 @@ class FeedFlow(Flow):
         surface = bowl.scoop_centre - np.array([0.0, 0.0, self.food_sunk_m.get(bowl.name, 0.0)])
         point = choose_scoop_point(surface, policy, self.rng)
         self._scoop_point = point
-        replay = ScoopReplay(self._demo_for(bowl), point, ctx.settings.scoop_speed_factor)
         above = fixed_goal(*bowl.above)
+        meal.portion = await self._portion_plan(bowl, point)
+        if meal.portion is not None:
+            await self._portion_scoop(bowl, point, meal.portion)
+            await ctx.fire("scooped")
+            return
+        replay = ScoopReplay(self._demo_for(bowl), point, ctx.settings.scoop_speed_factor)
         await self._go_checked("above_bowl", above)
         await self._go_checked("to_scoop", fixed_goal(*replay.start_pose()))
         await self._go_checked("scoop", replay.goal(), speed=replay.tracking_speed(ctx.speed_profile()))
         await self._go_checked("lift", above)
         await ctx.fire("scooped")
+
+    # ------------------------------------------------------------------ portion control
+
+    def food_portion(self, food: str) -> FoodPortion | None:
+        """The fitted f2D / f3D of ``food`` (None: none fitted; the spoon check decides its scoops)."""
+        if food not in self._portions:
+            self._portions[food] = load_food_portion(food)
+        return self._portions[food]
+
+    def check_settings(self, settings: MealSettings) -> None:
+        """With portion control on, refuse a bite size this spoon cannot hold of the meal's food."""
+        if settings.portion is PortionControl.OFF:
+            return
+        bowl = self._bite_bowl or self.bowl or self.feeding_bowl()
+        stored = self.food_portion(bowl.food)
+        if stored is None:
+            raise BadInput(
+                f"no portion calibration for {bowl.food}: fit one with bench/fit_portion.py",
+                code="no_portion_calibration",
+            )
+        stored.check_target(settings.bite_grams, _requested_mode(settings.portion))
+
+    async def _portion_spoon(self, frame: Frame) -> tuple[SpoonHeadMask, EmptySpoonCloud | None, str] | None:
+        """The static head mask (2D) and pcd_init (3D) of the empty spoon, from the calibration frame.
+
+        The spoon camera rides on the hand: the cylinder of Eq. 6, given in the tool frame, is put in
+        the camera's frame through the camera's pose and the tool's at this frame."""
+        ctx = self.ctx
+        try:
+            head = await ctx.off_loop(spoon_head_mask, frame.rgb)
+        except BadInput as exc:
+            log.warning("portion control unavailable: %s", exc.message)
+            return None
+        if frame.depth is None:
+            return head, None, "the spoon camera gives no depth: portion control runs in 2D"
+        c = ctx.config.vision.portion
+        camera_in_tool = np.linalg.inv(ctx.kin.tool_pose(ctx.joint_positions())) @ frame.camera_pose
+        cylinder: Cylinder = cylinder_in_camera(
+            c.cylinder_center_in_tool,
+            (0.0, 0.0, 1.0),
+            c.cylinder_radius_m,
+            c.cylinder_height_m,
+            camera_in_tool,
+        )
+        try:
+            cloud = await ctx.off_loop(empty_spoon_cloud, frame.depth, frame.intrinsics, cylinder)
+        except BadInput as exc:
+            return head, None, f"no empty-spoon cloud ({exc.message}): portion control runs in 2D"
+        return head, cloud, ""
+
+    async def _portion_plan(self, bowl: Bowl, point: FloatArray) -> PortionScoop | None:
+        """Portion control for this scoop, or None (off, or no calibration / head mask: said once)."""
+        ctx = self.ctx
+        setting = ctx.settings.portion
+        if setting is PortionControl.OFF:
+            return None
+        stored = self.food_portion(bowl.food)
+        why = ""
+        if stored is None:
+            why = f"no portion calibration for {bowl.food}"
+        elif self.portion_spoon is None:
+            why = "no spoon head mask from the calibration (portion control was off then, or no head seen)"
+        if why:
+            ctx.publish(
+                EventKind.PERCEPTION, sensor="portion", action="off", reason=f"{why}: the spoon check decides"
+            )
+            return None
+        assert stored is not None and self.portion_spoon is not None
+        target = stored.check_target(ctx.settings.bite_grams, _requested_mode(setting))
+        c = ctx.config.vision.portion
+        speed = ctx.settings.portion_speed_mps
+        if setting is PortionControl.AREA_2D:
+            choice = ModeChoice(PortionMode.AREA_2D, "portion set to 2d")
+        elif setting is PortionControl.VOLUME_3D:
+            choice = ModeChoice(PortionMode.VOLUME_3D, "portion set to 3d")
+        else:
+            heaped, seen = await self._food_heaped(point)
+            params = PortionParams(
+                crossover_speed_mps=c.crossover_speed_mps, heaped_relief_m=c.heaped_relief_m
+            )
+            choice = choose_mode(speed, heaped, params)
+            if not seen:
+                choice = ModeChoice(
+                    choice.mode, f"{choice.reason} (no scene depth of the bowl: heap not checked)"
+                )
+        return PortionScoop(setting.value, target, choice)
+
+    async def _food_heaped(self, point: FloatArray) -> tuple[bool, bool]:
+        """Whether the food round the scoop point is a heap, from the workspace camera's depth (the scene
+        as seen from above the table); (False, False) when no camera shows the bowl."""
+        ctx = self.ctx
+        ctx.set_camera("workspace", 2.0)
+        try:
+            frame = await self._frame_within("workspace", ctx.now(), 2.0)
+        except KeyError:  # this robot has no workspace camera
+            return False, False
+        finally:
+            ctx.set_camera("workspace", 0.0)
+        if frame is None or frame.depth is None:
+            return False, False
+        heights = await ctx.off_loop(
+            surface_heights_near, frame.depth, frame.intrinsics, frame.camera_pose, point[:2], 0.03
+        )
+        if heights.size < 20:
+            return False, False
+        params = PortionParams(heaped_relief_m=ctx.config.vision.portion.heaped_relief_m)
+        return food_is_heaped(heights, params), True
+
+    async def _frame_within(self, camera: str, after: float, timeout_s: float) -> Frame | None:
+        """The first frame after ``after``, or None when none came within ``timeout_s`` of clock time."""
+        ctx = self.ctx
+        fresh = asyncio.ensure_future(ctx.fresh_frame(camera, after))
+        timer = asyncio.ensure_future(ctx.timers.sleep(timeout_s))
+        try:
+            await asyncio.wait({fresh, timer}, return_when=asyncio.FIRST_COMPLETED)
+            return fresh.result() if fresh.done() else None
+        finally:
+            for task in (fresh, timer):
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
+
+    async def _portion_scoop(self, bowl: Bowl, point: FloatArray, plan: PortionScoop) -> None:
+        """Eq. 3: the scoop at constant speed V while the estimator runs on each spoon frame; at the target
+        the scoop's goal stops where it is (within the control tick the estimate came in), then the spoon
+        lifts with its bowl turned up. A scoop that ends without reaching the target is short: the spoon
+        check after it decides, and re-scoops (the fallback)."""
+        ctx = self.ctx
+        meal = self._require_meal()
+        above = fixed_goal(*bowl.above)
+        await self._go_checked("above_bowl", above)
+        if meal.attempt == 1 or bowl.name not in self._portion_spoon_over:
+            # The paper's pcd_init at p0: the empty spoon over this bowl, in the light the scoop is made
+            # in (the head's shading over the light table differs, and f2D was fitted over the bowl).
+            ctx.set_camera("spoon", ctx.config.vision.spoon_rate_hz)
+            frame = await ctx.fresh_frame("spoon", ctx.now())
+            ctx.set_camera("spoon", 0.0)
+            found = await self._portion_spoon(frame)
+            if found is not None:
+                self._portion_spoon_over[bowl.name] = found
+        head, cloud, depth_note = (
+            self._portion_spoon_over.get(bowl.name) or self.portion_spoon or (None, None, "")
+        )
+        stored = self.food_portion(bowl.food)
+        assert stored is not None and head is not None
+        estimator = PortionEstimator(head, stored.area_grams, cloud, stored.volume_grams)
+        demo = constant_speed_demo(level_drag_demo(self._demo_for(bowl)), ctx.settings.portion_speed_mps)
+        start, end = collection_window(demo)
+        watch = PortionWatch(estimator, plan.choice, plan.target_grams, armed_from_s=start, armed_until_s=end)
+        replay = ScoopReplay(demo, point, 1.0)
+        await self._go_checked("to_scoop", fixed_goal(*replay.start_pose()))
+        goal = StoppableScoopGoal(replay)
+        ctx.set_camera("spoon", ctx.config.vision.portion.rate_hz)
+        watcher = asyncio.ensure_future(self._watch_portion(goal, watch, plan))
+        try:
+            await self._go_checked("scoop", goal, speed=replay.tracking_speed(ctx.speed_profile()))
+        finally:
+            watcher.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await watcher
+            ctx.set_camera("spoon", 0.0)
+        plan.stopped = goal.stopped and goal.stop_reason == "target"
+        plan.mode_used = watch.mode_used.value
+        fallback = watch.fallback or (depth_note if plan.choice.mode is PortionMode.VOLUME_3D else "")
+        plan.note = "; ".join(n for n in (fallback, plan.note) if n)
+        if watch.last is not None:
+            plan.estimated_grams = watch.last.grams
+        if goal.stopped:
+            turn, rise = lift_after_stop(ctx.tool_position(), demo)
+            await self._go_checked("portion_hold", fixed_goal(*turn))
+            await self._go_checked("portion_lift", fixed_goal(*rise))
+        await self._go_checked("lift", above)
+
+    async def _watch_portion(self, goal: StoppableScoopGoal, watch: PortionWatch, plan: PortionScoop) -> None:
+        ctx = self.ctx
+        max_age = ctx.config.vision.portion.max_frame_age_s
+        after = ctx.now()
+        said_fallback = False
+        while not goal.finished(ctx.now()):
+            frame = await self._frame_within("spoon", after, max_age)
+            if frame is None:
+                # No motion from a stale perception result: without frames the scoop stops where it is.
+                goal.stop(ctx.now(), "stale")
+                plan.note = f"no spoon frame for {max_age:.2f} s: the scoop stopped short"
+                log.warning("portion control: %s", plan.note)
+                ctx.publish(EventKind.PERCEPTION, sensor="portion", action="stale", reason=plan.note)
+                return
+            after = frame.stamp
+            estimate = await ctx.off_loop(watch.estimate, frame.rgb, frame.depth)
+            reached = watch.reached(estimate, frame.stamp, goal.schedule_time(frame.stamp))
+            if watch.fallback and not said_fallback:
+                said_fallback = True
+                log.warning("portion control: %s", watch.fallback)
+                ctx.publish(EventKind.PERCEPTION, sensor="portion", action="fallback", reason=watch.fallback)
+            if reached:
+                goal.stop(ctx.now(), "target")
+                plan.stop_latency_s = ctx.now() - frame.stamp
+                ctx.publish(
+                    EventKind.PERCEPTION,
+                    sensor="portion",
+                    action="stop",
+                    mode=estimate.mode.value,
+                    reason=estimate.reason,
+                    measure=round(estimate.measure, 3),
+                    estimated_grams=round(estimate.grams, 2),
+                    target_grams=round(plan.target_grams, 2),
+                    frame_stamp=frame.stamp,
+                    stop_latency_s=round(plan.stop_latency_s, 4),
+                    frames=watch.frames,
+                )
+                return
 
     def _demo_for(self, bowl: Bowl) -> ScoopDemo:
         if bowl.name not in self._demos:
@@ -681,6 +984,7 @@ class FeedFlow(Flow):
         meal.bite_path_m = 0.0
         meal.bite_result = ""
         meal.last_check = None
+        meal.portion = None
         self._new_bite = False
         if self.probe is not None:
             self.probe.bite_started()
@@ -693,6 +997,11 @@ class FeedFlow(Flow):
         ctx.set_camera("spoon", 0.0)
         meal.last_check = check
         meal.spoon_checked = True
+        portion = meal.portion
+        enough, grams = check.enough_food, check.estimated_grams
+        if portion is not None and portion.stopped and portion.estimated_grams is not None:
+            # The estimate reached the target while scooping: that is the bite (the paper's Eq. 2).
+            enough, grams = True, portion.estimated_grams
         ctx.publish_result(
             Scoop(
                 meal_id=meal.meal_id,
@@ -700,13 +1009,16 @@ class FeedFlow(Flow):
                 attempt=meal.attempt,
                 scoop_point=_rounded(self._scoop_point),
                 correlation=round(check.correlation, 4),
-                estimated_grams=round(check.estimated_grams, 2),
-                enough=check.enough_food,
+                estimated_grams=round(grams, 2),
+                enough=enough,
                 path_length_m=round(meal.bite_path_m, 4),
                 truth=self.probe.scoop_fields() if self.probe else {},
-                **self._bite_food(),
+                **self._result_fields(portion),
             )
         )
+        if enough and not check.enough_food:
+            await ctx.next("scoop_ok", S.TO_STANDOFF)
+            return
         if not check.enough_food:
             bowl = self._bite_bowl or self.feeding_bowl()
             sunk = self.food_sunk_m.get(bowl.name, 0.0) + ctx.config.poses.scoop_deeper_m
@@ -804,6 +1116,8 @@ class FeedFlow(Flow):
         if self.probe is not None:
             fields = {**fields, **self.probe.bite_fields()}
         grams = meal.last_check.estimated_grams if meal.last_check else None
+        if meal.portion is not None and meal.portion.stopped:
+            grams = meal.portion.estimated_grams
         meal.bite_result = result
         if result == "taken":
             meal.bites_taken += 1
@@ -859,9 +1173,13 @@ class FeedFlow(Flow):
                 path_length_m=round(meal.bite_path_m, 4),
                 duration_s=round(self.ctx.now() - meal.bite_started, 3),
                 truth=truth,
-                **self._bite_food(),
+                **self._result_fields(meal.portion),
             )
         )
+
+    def _result_fields(self, portion: PortionScoop | None) -> dict[str, Any]:
+        """The bowl's food and name, and what portion control did (when it was on)."""
+        return {**self._bite_food(), **(portion.fields() if portion is not None else {})}
 
     def _bite_food(self) -> dict[str, str]:
         bowl = self._bite_bowl or self.bowl or self.feeding_bowl()
@@ -919,6 +1237,7 @@ class FeedFlow(Flow):
         self._ending_meal = False
         self._new_bite = True
         self.spoon_cal = None  # each meal checks the empty spoon again (a new spoon, new light)
+        self._portion_spoon_over.clear()
         self.ctx.publish(
             EventKind.MEAL,
             action="started" if resume is None else "resumed",
@@ -951,6 +1270,13 @@ class FeedFlow(Flow):
         self._ending_meal = False
         self._new_bite = True
         self.ctx.clear_pending()
+
+
+def _requested_mode(setting: PortionControl) -> PortionMode | None:
+    """The estimator a setting asks for; None for auto (either may run: both ranges apply)."""
+    return {PortionControl.AREA_2D: PortionMode.AREA_2D, PortionControl.VOLUME_3D: PortionMode.VOLUME_3D}.get(
+        setting
+    )
 
 
 FLOW = FeedFlow

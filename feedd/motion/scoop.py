@@ -19,7 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from feedd.errors import ConfigError
 from feedd.motion.limits import SpeedProfile
-from feedd.motion.rotations import quat_normalize, slerp
+from feedd.motion.rotations import quat_normalize, quat_to_matrix, slerp
 
 FloatArray = NDArray[np.float64]
 
@@ -270,3 +270,151 @@ def choose_scoop_point(centre: ArrayLike, policy: ScoopPointPolicy, rng: np.rand
     point[0] += c * u - s * v
     point[1] += s * u + c * v
     return point
+
+
+# ---------------------------------------------------------------------- portion control (Eq. 3)
+
+# Turns the spoon's rotation into a length for Eq. 3's constant speed: a point of the bowl's rim about
+# 2 cm from the tool point travels this much per radian (the levelling at the end of the drag counts).
+SPOON_LEVER_M = 0.02
+
+
+def constant_speed_demo(demo: ScoopDemo, speed_mps: float, lever_m: float = SPOON_LEVER_M) -> ScoopDemo:
+    """The demo re-timed so the tool moves along the same path at a constant ``speed_mps`` (Eq. 3's V,
+    the portion-control paper's constant 6D speed), counting a rotation as ``lever_m`` per radian.
+    Replay it at speed factor 1."""
+    if not (math.isfinite(speed_mps) and speed_mps > 0.0):
+        raise ConfigError(f"scoop speed must be a positive number of m/s, got {speed_mps!r}")
+    a, b = demo.quaternions[:-1], demo.quaternions[1:]
+    turns = 4.0 * np.arctan2(np.linalg.norm(a - b, axis=1), np.linalg.norm(a + b, axis=1))
+    moves = np.linalg.norm(np.diff(demo.positions, axis=0), axis=1)
+    # A still sample (no move, no turn) still takes a little time, so times keep increasing.
+    lengths = np.maximum(np.hypot(moves, lever_m * turns), 1e-6)
+    times = np.concatenate([[0.0], np.cumsum(lengths) / speed_mps])
+    return ScoopDemo(times, demo.positions, demo.quaternions, demo.rate_hz, demo.frame)
+
+
+class StoppableScoopGoal(ScoopGoal):
+    """A scoop replay that the portion estimate can stop (Eq. 3: V until the estimate reaches the
+    target, then 0). ``stop`` freezes the schedule where it is at that clock time: from the next control
+    tick on the goal stands still there and the schedule counts as finished, so the motion ends as soon
+    as the spoon is at it."""
+
+    def __init__(self, replay: ScoopReplay, start_time: float | None = None) -> None:
+        super().__init__(replay, start_time)
+        self.stopped_at: float | None = None  # clock time of the stop
+        self.stop_reason = ""
+
+    def stop(self, now: float, reason: str = "") -> None:
+        if self.stopped_at is not None:
+            return
+        if self.start_time is None:  # stopped before it began: it stays at the start pose
+            self.start_time = now
+        self.stopped_at = now
+        self.stop_reason = reason
+
+    @property
+    def stopped(self) -> bool:
+        return self.stopped_at is not None
+
+    def schedule_time(self, now: float) -> float:
+        """Seconds into the replay the goal stands at for clock time ``now``."""
+        if self.start_time is None:
+            return 0.0
+        end = now if self.stopped_at is None else min(now, self.stopped_at)
+        return max(0.0, end - self.start_time)
+
+    def __call__(self, now: float) -> tuple[FloatArray, FloatArray]:
+        if self.start_time is None:
+            self.start_time = now
+        return self.replay.pose_at(self.schedule_time(now))
+
+    def progress(self, now: float) -> float:
+        if self.stopped_at is not None:
+            return 1.0
+        return super().progress(now)
+
+    def finished(self, now: float) -> bool:
+        return self.stopped_at is not None or super().finished(now)
+
+
+def level_drag_demo(
+    demo: ScoopDemo,
+    drag_m: float = 0.04,
+    depth_m: float = 0.004,
+    back_m: float = 0.02,
+    lift_m: float = 0.06,
+) -> ScoopDemo:
+    """The demonstrated scoop made into the portion-control paper's collection: the demo's insertion (tip
+    first, down to its deepest point), then the spoon levelled ``depth_m`` under the food's surface and
+    dragged level along its heading for ``drag_m``, gathering food the whole way, then lifted ``lift_m``
+    with its bowl turned up (``holding_pose``). All of it is moved back ``back_m`` along the heading so
+    the drag stays inside the scoop rectangle's span.
+
+    Why: the demo's own drag is tip down and only its final levelling keeps food; stopped anywhere in
+    the drag it kept almost nothing (in the sim: 0.26 g from a spoon the camera saw half covered). On a
+    level spoon, what the camera sees is what the spoon holds, so a stop at any point keeps it, as the
+    paper's flat skimmer does. Times are placeholders: re-time with ``constant_speed_demo``."""
+    level = np.asarray(demo.quaternions[-1], dtype=np.float64)  # the demo ends level, on its heading
+    heading = quat_to_matrix(level)[:, 0].copy()
+    heading[2] = 0.0
+    heading /= float(np.linalg.norm(heading))
+    deepest = int(np.argmin(demo.positions[:, 2]))
+    insert = demo.positions[: deepest + 1] - back_m * heading
+    insert[:, 2] = np.maximum(insert[:, 2], -depth_m)  # never deeper than the drag
+    start = insert[-1].copy()
+    start[2] = -depth_m
+    steps = np.linspace(0.0, 1.0, 21)[1:]
+    drag = start + np.outer(steps, drag_m * heading)
+    top = drag[-1] + np.array([0.0, 0.0, lift_m + depth_m])
+    lift = drag[-1] + np.outer(steps, top - drag[-1])
+    positions = np.concatenate([insert, [start], drag, lift])
+    holding = holding_pose(demo)
+    if float(holding @ level) < 0.0:
+        holding = -holding
+    quaternions = np.concatenate(
+        [
+            demo.quaternions[: deepest + 1],
+            [level],
+            np.tile(level, (len(drag), 1)),
+            np.tile(holding, (len(lift), 1)),
+        ]
+    )
+    for i in range(1, len(quaternions)):  # sign-continuous for the interpolation
+        if float(quaternions[i] @ quaternions[i - 1]) < 0.0:
+            quaternions[i] = -quaternions[i]
+    times = np.arange(len(positions), dtype=np.float64) / demo.rate_hz
+    return ScoopDemo(times, positions, quaternions, demo.rate_hz, demo.frame)
+
+
+def collection_window(demo: ScoopDemo) -> tuple[float, float]:
+    """Demo times between which the spoon is at its deepest: the drag that gathers the food. Before it
+    is the insertion (tip first, holding nothing, while the food around hides the bowl), after it the
+    lift (which keeps what the drag gathered)."""
+    z = demo.positions[:, 2]
+    deepest = np.flatnonzero(z <= float(np.min(z)) + 1e-4)
+    return float(demo.times[deepest[0]]), float(demo.times[deepest[-1]])
+
+
+def insertion_end(demo: ScoopDemo) -> float:
+    """Demo time at which the spoon is first at its deepest: the end of the insertion."""
+    return collection_window(demo)[0]
+
+
+def holding_pose(demo: ScoopDemo) -> FloatArray:
+    """The demo's quaternion with the spoon's tip highest (its bowl turned up to hold the food): the
+    demonstrator's own way of keeping a scoop on the spoon as it leaves the food."""
+    tips = np.array([quat_to_matrix(q)[2, 0] for q in demo.quaternions])  # z of the tool's x axis
+    return np.asarray(demo.quaternions[int(np.argmax(tips))], dtype=np.float64)
+
+
+def lift_after_stop(
+    position: ArrayLike, demo: ScoopDemo, rise_m: float = 0.02
+) -> tuple[tuple[FloatArray, FloatArray], tuple[FloatArray, FloatArray]]:
+    """Where a stopped scoop goes before the ordinary lift above the bowl: first its bowl turned up in
+    place, as the demonstrator holds a scoop (``holding_pose``), then straight up ``rise_m``. Turning
+    and rising at once from a spoon stopped tip-down in the drag let the food slide off (in the sim a
+    stop holding grams came up with a quarter of a gram)."""
+    here = np.asarray(position, dtype=np.float64)
+    holding = holding_pose(demo)
+    return (here.copy(), holding), (here + np.array([0.0, 0.0, rise_m]), holding)

@@ -80,6 +80,9 @@ class Flow:
     def entered(self, before: StrEnum, after: StrEnum, trigger: str) -> None:
         """The machine moved (before any step starts)."""
 
+    def check_settings(self, settings: MealSettings) -> None:
+        """Refuse settings this flow cannot honour (raise a FeeddError saying why); before they apply."""
+
     def auto_continues(self, state: StrEnum, trigger: str) -> bool:
         """In auto autonomy, whether entering ``state`` by ``trigger`` starts the next round by itself."""
         return False

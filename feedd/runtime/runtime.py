@@ -167,6 +167,8 @@ class Runtime:
             raise MotionLocked(f"settings change only while the robot is not moving (now {doing})")
         merged = {**self.settings.model_dump(mode="json"), **changes}
         settings = parse_meal_settings(merged)
+        for flow in self.flows:
+            flow.check_settings(settings)  # e.g. a bite size the spoon cannot hold of this food
         self.settings = settings
         self.bus.publish(EventKind.SETTINGS, settings=settings.model_dump(mode="json"))
         return settings

@@ -15,6 +15,7 @@ from enum import StrEnum
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from feedd.drivers.protocol import FloatArray, Intrinsics
 from feedd.errors import BadInput
 from feedd.vision.portion.area import SpoonHeadMask, food_area
 from feedd.vision.portion.calibration import MonotoneCalibration, SpoonRange, check_target, spoon_range
@@ -158,3 +159,75 @@ class PortionEstimator:
         check_target(target_grams, self.spoon_range(mode, capacity_grams), food)
         calibration = self.volume_grams if mode is PortionMode.VOLUME_3D else self.area_grams
         return (calibration or self.area_grams).threshold_for(target_grams)
+
+
+@dataclass
+class PortionWatch:
+    """Eq. 3 over the spoon frames of one scoop: estimate each, stop at the first that reaches the target.
+
+    Pure bookkeeping around ``PortionEstimator.estimate`` (the flow runs ``estimate`` off the event loop
+    and stops the scoop's goal when ``reached`` says so). It keeps what the scoop's results report: the
+    estimate at the stop, the frame it came from, and the first 2D fallback's reason.
+    """
+
+    estimator: PortionEstimator
+    choice: ModeChoice
+    target_grams: float
+    # Seconds into the scoop before which no estimate stops it: a spoon that dips in tip first holds
+    # nothing until its bowl is under the food, while the food around it already hides the bowl's
+    # pixels and fills the cylinder (measured in the sim: 40 % of the head "covered" on shading and
+    # rice around an empty spoon). The paper's skimmer is dragged flat; this is its insertion phase.
+    armed_from_s: float = 0.0
+    # ... and after which none does (the scoop's lift: the spoon keeps what it has, tilted differently).
+    armed_until_s: float = math.inf
+    last: PortionEstimate | None = None
+    last_stamp: float | None = None  # the frame of the latest estimate (clock time)
+    crossed_stamp: float | None = None  # the frame whose estimate reached the target
+    frames: int = 0
+    fallback: str = ""  # why 3D fell back to 2D (the first time), "" when it did not
+
+    def estimate(self, rgb: NDArray[np.uint8], depth: NDArray[np.float32] | None) -> PortionEstimate:
+        return self.estimator.estimate(rgb, depth, self.choice)
+
+    def reached(self, estimate: PortionEstimate, stamp: float, scoop_time_s: float) -> bool:
+        """Record one frame's estimate (taken ``scoop_time_s`` into the scoop); True (once) when it
+        reaches the target with the scoop past its insertion: stop the scoop now."""
+        self.frames += 1
+        self.last, self.last_stamp = estimate, stamp
+        if estimate.mode is not estimate.requested and not self.fallback:
+            self.fallback = estimate.reason
+        armed = self.armed_from_s <= scoop_time_s <= self.armed_until_s
+        if armed and self.crossed_stamp is None and portion_reached(estimate, self.target_grams):
+            self.crossed_stamp = stamp
+            return True
+        return False
+
+    def stale(self, now: float, max_age_s: float, started: float) -> bool:
+        """No frame for longer than ``max_age_s``: the scoop must not go on blind."""
+        since = started if self.last_stamp is None else self.last_stamp
+        return now - since > max_age_s
+
+    @property
+    def mode_used(self) -> PortionMode:
+        return self.choice.mode if self.last is None else self.last.mode
+
+
+def surface_heights_near(
+    depth: NDArray[np.float32],
+    intrinsics: Intrinsics,
+    camera_pose: FloatArray,
+    point_xy: ArrayLike,
+    radius_m: float,
+) -> FloatArray:
+    """Heights (base z, m) of the surface a depth camera sees within ``radius_m`` of ``point_xy``
+    (base frame): the food's relief round the scoop point, for ``food_is_heaped``."""
+    z = np.asarray(depth, dtype=np.float64)
+    rows, cols = np.nonzero(np.isfinite(z) & (z > 0.0))
+    zs = z[rows, cols]
+    optical = np.column_stack(
+        [(cols - intrinsics.cx) * zs / intrinsics.fx, (rows - intrinsics.cy) * zs / intrinsics.fy, zs]
+    )
+    pose = np.asarray(camera_pose, dtype=np.float64)
+    base = optical @ pose[:3, :3].T + pose[:3, 3]
+    near = np.hypot(*(base[:, :2] - np.asarray(point_xy, dtype=np.float64)).T) <= radius_m
+    return np.asarray(base[near, 2], dtype=np.float64)
