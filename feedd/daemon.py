@@ -9,6 +9,7 @@ so that the final events are on disk.
 
 from __future__ import annotations
 
+import asyncio
 import json
 import logging
 from pathlib import Path
@@ -126,9 +127,16 @@ class Daemon:
             resumable=self._store.resumable_meal(),  # the meal a crash cut short, offered for resuming
         )
         self._active_profile = apply_active_profile(self._store, self._controller)
-        await self._controller.start(arm_watchdog=False)
-        await self._start_inputs()
-        self._controller.arm_watchdog()  # nothing could ask for motion before the inputs were up
+        # Lockstep: the clock stands at 0 until the daemon is up. How many ticks ran while an input
+        # started (a recogniser loading in a thread) was the machine's speed, and it moved the meal.
+        started: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        self._controller.loop.hold(started)
+        try:
+            await self._controller.start(arm_watchdog=False)
+            await self._start_inputs()
+            self._controller.arm_watchdog()  # nothing could ask for motion before the inputs were up
+        finally:
+            started.set_result(None)
         log.info("feedd started: driver %s, data in %s", cfg.driver.name, self.data_dir)
 
     @property

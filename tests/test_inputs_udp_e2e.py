@@ -83,8 +83,8 @@ async def daemon(tmp_path: Path) -> AsyncIterator[Daemon]:
 
 @pytest.mark.xfail(
     strict=False,
-    reason="timed out (300 s) once in a fresh-clone CI after the sim moved to its own process, passed in "
-    "the run before; not yet investigated (issue 10)",
+    reason="after the lockstep start fix and the retry of an empty bite, failed 1 of 4 runs on a machine "
+    "at load 5 (cause not captured); the go-bit's tick is wall-clock by nature (issue 10)",
 )
 async def test_a_udp_go_bit_drives_a_simulated_bite(daemon: Daemon) -> None:
     states = States()
@@ -100,21 +100,30 @@ async def test_a_udp_go_bit_drives_a_simulated_bite(daemon: Daemon) -> None:
         mark = len(states.events)
         # Garbage first: refused, counted, and the robot stays where it is.
         await send(port, b"\xff\x00", b"x" * 1000, b"dance")
-        await send(port, b"\x01")  # the paper's go-bit
-        await states.reach("waiting_bite", after=mark)
-        await states.reach("idle", after=mark)
+        # The go-bit comes from another process at a wall-clock moment, so which tick it lands on (and
+        # what the scoop finds) varies run to run: a bite whose re-scoops all come up empty goes back to
+        # idle without serving (the flow's rule), and the person sends the go-bit again, up to 3 times.
+        served_from, sent = mark, 0
+        while sent < 3:
+            served_from, sent = len(states.events), sent + 1
+            await send(port, b"\x01")  # the paper's go-bit
+            await states.reach("idle", after=served_from)
+            if "waiting_bite" in [
+                e.data["state"] for e in states.events[served_from:] if e.kind is EventKind.STATE
+            ]:
+                break
     finally:
         await udp.stop()
         detach()
     health = udp.health()
     assert health["refused_by_reason"] == {"malformed": 1, "oversized": 1, "unknown_command": 1}
-    assert health["accepted"] == 1 and health["commands_taken"] == 1
-    after_go = [e for e in states.events[mark:] if e.kind is EventKind.STATE]
+    assert health["accepted"] == sent and health["commands_taken"] == sent
+    after_go = [e for e in states.events[served_from:] if e.kind is EventKind.STATE]
     assert after_go[0].data["previous"] == "idle"
     order = ["acquiring", "verifying", "to_standoff", "approaching", "waiting_bite", "retreating"]
     visited = [e.data["state"] for e in after_go]
-    assert [s for s in dict.fromkeys(visited) if s in order] == order
-    assert any(e.kind is EventKind.BITE for e in states.events[mark:])
+    assert [s for s in dict.fromkeys(visited) if s in order] == order, visited
+    assert any(e.kind is EventKind.BITE for e in states.events[served_from:])
     commands = [e.data for e in states.events if e.kind is EventKind.COMMAND]
     udp_commands = [c for c in commands if c.get("source") == "udp"]
     assert udp_commands and udp_commands[0]["command"] == "go" and udp_commands[0]["accepted"] is True

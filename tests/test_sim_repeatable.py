@@ -21,7 +21,12 @@ pytestmark = pytest.mark.sim
 
 @contextmanager
 def cores_busy(count: int = 2) -> Iterator[None]:
-    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(count)]
+    # At nice 10: they take every idle moment of both cores, which is what shifts a thread's speed
+    # against the loop's; at nice 0 they starve the loop itself past the driver's 1 s watchdog (wall
+    # time), a fault that is right on a loaded machine and not what this test is about.
+    burners = [
+        subprocess.Popen(["nice", "-n", "10", sys.executable, "-c", "while True: pass"]) for _ in range(count)
+    ]
     try:
         yield
     finally:
@@ -44,11 +49,6 @@ def _config(data_dir: Path) -> Config:
 
 
 @pytest.mark.timeout(900)
-@pytest.mark.xfail(
-    strict=False,
-    reason="not reliable yet: passed 3 of 5 runs; one fresh-clone CI gave other grams (4.95 vs 6.75 g), "
-    "so a leak of timing into lockstep remains (issue 10)",
-)
 async def test_the_same_seed_gives_the_same_meal_under_load(tmp_path: Path) -> None:
     quiet = await run_demo(_config(tmp_path / "quiet"), 2)
     with cores_busy():

@@ -188,6 +188,13 @@ class ControlLoop:
         self._holds.add(task)
         task.add_done_callback(self._holds.discard)
 
+    async def world_still(self) -> None:
+        """Lockstep: return once no step is under way (at once in real time). A command that arrives
+        while the world steps acts after the step, at a tick boundary, with the clock as its stamp:
+        which side of a step it landed on would otherwise depend on how fast the step ran."""
+        if self.lockstep:
+            await self._world_still.wait()
+
     async def off_loop(self, fn: Callable[..., T], *args: Any) -> T:
         """Run blocking work in a thread; in lockstep the clock waits for it (repeatable runs)."""
         task = asyncio.ensure_future(asyncio.to_thread(fn, *args))

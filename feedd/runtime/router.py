@@ -35,6 +35,8 @@ class Router:
 
     async def submit(self, command: Command) -> CommandResult:
         rt = self._rt
+        if command.kind is not CommandKind.ESTOP:  # the e-stop acts now, mid-step too
+            await rt.loop.world_still()
         before = rt.state
         generation = self.estop_generation
         try:
