@@ -652,7 +652,8 @@
     stand_off_m: "Stand-off in front of the face (m)", speed_far_mps: "Speed away from the face (m/s)",
     speed_near_mps: "Speed at the face (m/s)", near_face_m: "Slow down within (m)",
     scoop_policy: "Where to scoop", scoop_speed_factor: "Scoop replay speed (× demo)",
-    bite_timeout_s: "Bite timeout (s)", spoon_tilt: "Spoon tilt at the mouth",
+    bite_timeout_s: "Bite timeout (s)", portion: "Portion control", bite_grams: "Bite size (g)",
+    portion_speed_mps: "Portion scoop speed (m/s)", spoon_tilt: "Spoon tilt at the mouth",
     spoon_tilt_after_s: "Tilt the spoon after (s)", spoon_tilt_deg: "Spoon tilt (degrees)",
     drink_tilt_step_deg: "Cup tilt per go (degrees)", drink_tilt_max_deg: "Cup tilt at most (degrees)",
   };
