@@ -412,24 +412,13 @@ class SpoonCollector:
 # ------------------------------------------------------------------------ real scoops, in parallel
 
 
-def _turned(demo: ScoopDemo, turn: FloatArray) -> ScoopDemo:
-    """The demo turned by ``turn`` (base frame), sign-continuous, as feedd.flows.feed.Bowl.demo turns it
-    for a taught bowl (not imported from there: the flows are being edited while collections run)."""
-    from feedd.motion.rotations import matrix_to_quat, quat_to_matrix
-
-    quaternions = np.array([matrix_to_quat(turn @ quat_to_matrix(q)) for q in demo.quaternions])
-    for i in range(1, len(quaternions)):
-        if float(quaternions[i] @ quaternions[i - 1]) < 0.0:
-            quaternions[i] = -quaternions[i]
-    return ScoopDemo(demo.times, demo.positions @ turn.T, quaternions, demo.rate_hz, demo.frame)
-
-
 def check_poses(food: str) -> tuple[SpoonPoses, ScoopDemo]:
     """The controller's check poses and scoop for the bowl that holds ``food``: the feeding bowl (rice,
     peanuts), or the taught bowl of config poses.bowls with that food, its demo turned to its heading."""
     from feedd.config import load_config
+    from feedd.flows.feed import Bowl
     from feedd.motion.delivery import DeliveryGeometry, pose_in_front
-    from feedd.motion.rotations import pose_matrix, quat_to_matrix
+    from feedd.motion.rotations import pose_matrix
 
     config = load_config(environ={})
     p = config.poses
@@ -439,33 +428,23 @@ def check_poses(food: str) -> tuple[SpoonPoses, ScoopDemo]:
     )
     mouth = pose_matrix(position, quaternion)
     calibration = pose_matrix(np.array(p.spoon_calibration), np.array(p.spoon_calibration_quaternion))
-    demo = load_scoop_demo()
+    # The flow's own Bowl: the feeding bowl's poses, or a taught bowl's with the demo turned to it.
     if food in ("rice", "peanuts"):
-        poses = SpoonPoses(
-            calibration=calibration,
-            above_bowl=pose_matrix(np.array(p.above_bowl), np.array(p.above_bowl_quaternion)),
-            mouth=mouth,
-            scoop_centre=np.array(p.bowl_scoop_center),
-            scoop_rectangle=p.scoop_rectangle_m,
-            scoop_yaw=p.scoop_rectangle_yaw_rad,
-        )
-        return poses, demo
-    bowl = next((b for b in p.bowls if b.food == food), None)
-    if bowl is None:
-        raise DriverError(f"no taught bowl holds {food!r}")
-    turn = (
-        quat_to_matrix(np.array(bowl.above_quaternion)) @ quat_to_matrix(np.array(p.above_bowl_quaternion)).T
-    )
-    heading = quat_to_matrix(np.array(bowl.above_quaternion))[:, 0]
+        bowl = Bowl.feeding(p, food)
+    else:
+        taught = next((b for b in p.bowls if b.food == food), None)
+        if taught is None:
+            raise DriverError(f"no taught bowl holds {food!r}")
+        bowl = Bowl.taught(p, taught)
     poses = SpoonPoses(
         calibration=calibration,
-        above_bowl=pose_matrix(np.array(bowl.above), np.array(bowl.above_quaternion)),
+        above_bowl=pose_matrix(*bowl.above),
         mouth=mouth,
-        scoop_centre=np.array(bowl.scoop_center),
-        scoop_rectangle=bowl.scoop_rectangle_m,
-        scoop_yaw=math.atan2(float(heading[1]), float(heading[0])),
+        scoop_centre=bowl.scoop_centre,
+        scoop_rectangle=bowl.rectangle,
+        scoop_yaw=bowl.rectangle_yaw,
     )
-    return poses, _turned(demo, turn)
+    return poses, bowl.demo(load_scoop_demo())
 
 
 def scoop_settings(food: str) -> dict[str, object]:
