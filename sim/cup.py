@@ -61,6 +61,10 @@ DRINK_RGBA = (0.55, 0.80, 0.95, 1.0)  # water, pale blue
 # head has no collision shape (sim/person.py), so what misses the box falls: spilled.
 MOUTH_BOX_LOWER = np.array([-0.05, -0.03, -0.04])
 MOUTH_BOX_UPPER = np.array([0.02, 0.03, 0.015])
+# The lips take the rim when it comes this close to the mouth and let it go past the second (hysteresis:
+# no flicker while the cup tilts about the rim). The flow puts the rim 1.4 cm from the mouth.
+LIPS_TAKE_RIM_M = 0.03
+LIPS_LEAVE_RIM_M = 0.045
 _LOST_BELOW_Z = -0.3  # fallen off the table's edge: spilled, and removed
 _SLEEP_CHECK_PERIOD = 0.25  # s
 _STILL_SPEED = 0.01  # m/s
@@ -306,6 +310,19 @@ class Cup:
         pose[:3, :3] = np.asarray(pb.getMatrixFromQuaternion(orientation), dtype=float).reshape(3, 3)
         pose[:3, 3] = position
         return pose
+
+    def rim_distance(self, point: FloatArray) -> float:
+        """From ``point`` to the nearest point of the rim's outer edge (m)."""
+        pose = self.pose()
+        local = (np.asarray(point, dtype=float) - pose[:3, 3]) @ pose[:3, :3]
+        radial = float(np.hypot(local[0], local[1]))
+        direction = local[:2] / radial if radial > 1e-9 else np.array([1.0, 0.0])
+        nearest = np.array([*(CUP_OUTER_RADIUS * direction), CUP_HEIGHT])
+        return float(np.linalg.norm(local - nearest))
+
+    def lips_on_rim(self, mouth: FloatArray, were: bool) -> bool:
+        """Whether the lips hold the rim now, given whether they did (``were``)."""
+        return self.rim_distance(mouth) < (LIPS_LEAVE_RIM_M if were else LIPS_TAKE_RIM_M)
 
     def _positions(self) -> FloatArray:
         return np.array(

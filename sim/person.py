@@ -264,6 +264,9 @@ class Person:
         nominal_rotation = head_rotation(world.HEAD_YAW_NOMINAL, 0.0)
         self._nominal_centre = world.MOUTH_NOMINAL - nominal_rotation @ self.mouth_local
         self._pose = np.eye(4)
+        # The head motions run on a clock that stops while the lips are held on a cup's rim (see update)
+        self._paused_s = 0.0
+        self._last_t: float | None = None
         self._face = self._create_face()
         self._skull = self._create_skull()
         self._create_torso()
@@ -310,8 +313,15 @@ class Person:
             physicsClientId=self._client,
         )
 
-    def update(self, t: float, spoon_position: FloatArray) -> None:
-        offset = self._motion.offset(t, spoon_position)
+    def update(self, t: float, spoon_position: FloatArray, lips_on_rim: bool = False) -> None:
+        """Move the head to its motion's pose at ``t``. A person drinking keeps their lips on the rim:
+        while ``lips_on_rim`` the motion's clock stops (the head holds still), and it goes on from there
+        when the cup leaves. The head has no collision shape: without this it would sway through the cup
+        and the drink would run down the chin."""
+        if lips_on_rim and self._last_t is not None and t > self._last_t:
+            self._paused_s += t - self._last_t
+        self._last_t = t
+        offset = self._motion.offset(t - self._paused_s, spoon_position)
         rotation = head_rotation(world.HEAD_YAW_NOMINAL + offset.yaw, offset.pitch)
         self._pose[:3, :3] = rotation
         self._pose[:3, 3] = self._nominal_centre + offset.translation

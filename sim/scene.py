@@ -118,6 +118,8 @@ class SimWorld:
         self.cup = Cup(self.client, ml=settings.drink_ml) if settings.cup else None
         self.arm = ArmBody(self.client, arm_slots)
         self.person = Person(self.client, head_motion(settings.head_motion, rng))
+        self._settings_lips_on_rim = settings.lips_on_rim
+        self._lips_on_rim = False
         self.bites = BiteWatcher(settings.bite_reach, settings.bite_dwell, settings.bite_still_speed)
         self.bite_count = 0
         self._camera_slots = camera_slots
@@ -166,7 +168,9 @@ class SimWorld:
     def _watch(self, now: float) -> None:
         self._tool_pose = self.arm.spoon_pose()  # the spoon where it is: in the hand or in its holder
         spoon = self._tool_pose[:3, 3]
-        self.person.update(now, spoon)
+        if self.cup is not None and self._settings_lips_on_rim:
+            self._lips_on_rim = self.cup.lips_on_rim(self.person.mouth_position(), self._lips_on_rim)
+        self.person.update(now, spoon, self._lips_on_rim)
         if self.bites.update(now, spoon, self.person.mouth_position()):
             for food in self.foods:
                 food.eat(food.on_spoon(self._tool_pose))

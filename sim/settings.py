@@ -93,6 +93,11 @@ class SimSettings(BaseModel):
     objects: ObjectLayout = "default"
     cup: bool = Field(default=True, description="the drinking cup on the table (sim/cup.py)")
     drink_ml: int = Field(default=200, ge=0, le=300, description="ml in the cup, one 1 ml particle each")
+    lips_on_rim: bool = Field(
+        default=True,
+        description="a drinking person keeps their lips on the rim: the head's own motion pauses while "
+        "the cup's rim is at the lips (off: the head sways on, through the cup)",
+    )
     workspace_camera: WorkspaceCameraSettings = WorkspaceCameraSettings()
     start_joints: list[float] | None = Field(
         default=None,

@@ -49,6 +49,9 @@ class CupArm(FakeArm):
         self.cup_at_grasp: np.ndarray | None = None
         self.cup_held = False
         self.cup_dropped_in_air = False
+        # Widths the next grasps close to (m): a cup caught off its axis reads narrower than its 76 mm
+        self.askew_widths: list[float] = []
+        self.grasps = 0
 
     def rim(self) -> np.ndarray:
         kin = with_tool(self.kinematics, tool_frames()[ToolName.CUP_RIM])
@@ -58,7 +61,9 @@ class CupArm(FakeArm):
         free = self.cup_at_grasp is not None and not self.cup_held and self._gripper.holding is None
         if free and float(np.linalg.norm(self.rim() - self.cup_at_grasp)) < 0.015:
             self.cup_held = True
-            self._gripper = GripperState(GripResult.HOLDING, 0.076)
+            self.grasps += 1
+            width = self.askew_widths.pop(0) if self.askew_widths else 0.076
+            self._gripper = GripperState(GripResult.HOLDING, width)
             await asyncio.sleep(0)
             return self._gripper
         return await super().grasp(width, force)
@@ -210,6 +215,46 @@ async def test_a_drink_with_no_cup_in_view_is_refused_and_nothing_moves(
     assert _moved(arm, before) < 1e-6
     refusals = [e.data for e in events if e.kind is EventKind.COMMAND and not e.data["accepted"]]
     assert refusals and refusals[-1]["code"] == "no_cup" and "no cup" in refusals[-1]["reason"]
+
+
+@pytest.mark.parametrize("drinking", [{"autonomy": "bite"}], indirect=True)
+async def test_a_cup_caught_askew_is_let_go_looked_at_again_and_taken_square(
+    drinking: tuple[Runtime, CupArm, FakeSensing, list[Any]],
+) -> None:
+    runtime, arm, sensing, events = drinking
+    arm.askew_widths = [0.064]
+    looks = 0
+    find = sensing.find_cup
+
+    async def counted(ctx: FlowContext) -> CupSighting | None:
+        nonlocal looks
+        looks += 1
+        return await find(ctx)
+
+    sensing.find_cup = counted  # type: ignore[method-assign]
+    assert (await _submit(runtime, CommandKind.DRINK)).accepted
+    await _until(runtime, S.AT_LIPS)
+    tools_seen = [(e.data["action"], e.data["result"]) for e in events if e.kind is EventKind.TOOL]
+    assert ("let_go_askew", "empty") in tools_seen, tools_seen
+    assert arm.grasps == 2 and looks == 2, "let go, looked at again, taken again"
+    assert arm.cup_held and not arm.cup_dropped_in_air
+    assert not [e for e in events if e.kind is EventKind.FAULT], "a second, square grasp is no fault"
+
+
+@pytest.mark.parametrize("drinking", [{"autonomy": "bite"}], indirect=True)
+async def test_a_cup_caught_askew_twice_is_left_standing_and_the_drink_stops_with_the_reason(
+    drinking: tuple[Runtime, CupArm, FakeSensing, list[Any]],
+) -> None:
+    runtime, arm, _sensing, events = drinking
+    arm.askew_widths = [0.064, 0.066]
+    assert (await _submit(runtime, CommandKind.DRINK)).accepted
+    await _until(runtime, Core.IDLE)
+    faults = [e.data for e in events if e.kind is EventKind.FAULT]
+    assert [f["code"] for f in faults] == ["cup_grasp_askew"], faults
+    assert "66 mm on a 76 mm cup" in faults[0]["message"]
+    states = [e.data["state"] for e in events if e.kind is EventKind.STATE]
+    assert S.CARRYING.value not in states, "an askew cup is never carried"
+    assert arm.grasps == 2 and not arm.cup_held and not arm.cup_dropped_in_air
 
 
 @pytest.mark.parametrize("drinking", [{"autonomy": "bite"}], indirect=True)

@@ -46,12 +46,11 @@ async def _say(daemon: Daemon, kind: CommandKind) -> CommandResult:
     return await daemon.submit(Command(kind, CommandSource.HTTP))
 
 
-# Known flaky (issue 9 note): the same seed gives a different drink from run to run (timing leaks into
-# the in-process sim, issue 10). Four local runs today ended three ways: a tilt stalled at joint 5's
-# limit, face_lost before the lips, and the cup 11.5 deg from upright after the way-back e-stop (on the
-# previous perception too). Every one of those ends stopped or put back, but the test cannot assert its
-# sequence until the drink is reliable. It still runs, and its failures are reported.
-@pytest.mark.xfail(strict=False, reason="drink flow not yet reliable run to run (issues 9, 10)")
+# Not yet reliable (issue 9): on held-out seeds 20-32 the drink now succeeds 10 of 13 times
+# (bench/bench_drink.py), the other 3 stalled in the gradient planner (one a tilt with joint 7 at its
+# limit). This seed, in step autonomy, reported face_lost in cup_to_lips (cause not yet found) and put
+# the cup back: safe, but not the sequence asserted here.
+@pytest.mark.xfail(strict=False, reason="drink not yet reliable: planner stalls, face lost before the lips")
 async def test_a_drink_in_step_autonomy_then_an_estop_and_a_cancel_end_safe(tmp_path: Any) -> None:
     config = load_config(
         overrides={

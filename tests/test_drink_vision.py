@@ -12,7 +12,7 @@ import pytest
 
 from feedd.drivers.protocol import Frame
 from feedd.errors import BadInput
-from feedd.vision.cup import cup_mask, find_cup
+from feedd.vision.cup import cup_mask, find_cup, fit_circle, rim_axis
 from feedd.vision.face import detect_faces
 from feedd.vision.occluded_mouth import OccludedMouth
 from feedd.vision.synthetic import Head, Occluder, face_scene, scene_intrinsics
@@ -92,6 +92,28 @@ def test_the_cup_is_found_by_colour_and_its_rim_centre_from_depth() -> None:
     assert find_cup(_table_frame(None)) is None, "no cup in view: nothing found"
     with pytest.raises(BadInput):
         find_cup(Frame(frame.rgb, None, 1.0, frame.intrinsics, frame.camera_pose, 2))
+
+
+def test_the_rim_axis_is_the_fitted_circle_not_the_mean_of_a_band_seen_from_one_side() -> None:
+    """A camera looking down at a slant sees the near wall's outside densely and the far wall's inside
+    sparsely: the band's mean sits toward the camera, the circle's centre on the axis."""
+    rng = np.random.default_rng(5)
+    centre, outer, inner = np.array([0.24, -0.44]), 0.038, 0.035
+    near = rng.uniform(-0.5 * np.pi, 0.5 * np.pi, 400)  # the camera on the +x side
+    far = rng.uniform(0.6 * np.pi, 1.4 * np.pi, 60)
+    band = np.vstack(
+        [
+            centre + outer * np.column_stack([np.cos(near), np.sin(near)]),
+            centre + inner * np.column_stack([np.cos(far), np.sin(far)]),
+        ]
+    ) + rng.normal(scale=0.0007, size=(460, 2))
+    assert np.linalg.norm(band.mean(axis=0) - centre) > 0.015, "the bias this is about"
+    fitted = fit_circle(band)
+    assert fitted is not None and fitted[1] == pytest.approx(0.037, abs=0.002)
+    assert np.linalg.norm(rim_axis(band, (0.015, 0.08)) - centre) < 0.002
+    line = np.column_stack([np.linspace(0.0, 0.1, 20), np.zeros(20)])
+    assert fit_circle(line) is None and fit_circle(band[:2]) is None, "no circle through a line or 2 points"
+    assert np.linalg.norm(rim_axis(line, (0.015, 0.08)) - line.mean(axis=0)) < 1e-12, "falls back to the mean"
 
 
 def _arm_over(scene_frame: Frame, box: tuple[int, int, int, int], nearer_m: float) -> Frame:

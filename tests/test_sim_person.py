@@ -145,3 +145,53 @@ async def test_the_bite_removes_the_grains_on_the_spoon_and_counts_them_as_eaten
         assert grains_before - grains_after == round(loaded / grain_grams)
     finally:
         await driver.close()
+
+
+def test_a_drinking_person_holds_the_head_still_while_the_lips_are_on_the_rim() -> None:
+    """The head sways (drift) until the cup's rim comes to the lips, holds still while it is there, and
+    sways on from the same pose once the cup leaves: no jump."""
+    import pybullet as pb
+
+    from sim.cup import Cup
+    from sim.person import Person
+    from sim.tools import CUP_HEIGHT, CUP_OUTER_RADIUS
+
+    client = pb.connect(pb.DIRECT)
+    try:
+        person = Person(client, head_motion("drift", np.random.default_rng(11)))
+        free = Person(client, head_motion("drift", np.random.default_rng(11)))
+        cup = Cup(client, ml=0)
+        rest = pb.getBasePositionAndOrientation(cup.body, physicsClientId=client)
+        spoon = world.HOME_TOOL_POSITION
+        dt, held, t = 1.0 / 60.0, False, 0.0
+        for _ in range(60):  # 1 s of sway, the cup on its stand
+            t += dt
+            held = cup.lips_on_rim(person.mouth_position(), held)
+            person.update(t, spoon, held)
+        assert not held
+        # the rim's near edge 1 cm under the mouth (the flow puts it 1.4 cm away)
+        bottom = person.mouth_position() - np.array([-CUP_OUTER_RADIUS, 0.0, CUP_HEIGHT + 0.01])
+        pb.resetBasePositionAndOrientation(cup.body, bottom.tolist(), [0, 0, 0, 1], physicsClientId=client)
+        poses = []
+        for _ in range(180):  # 3 s with the lips on the rim
+            t += dt
+            held = cup.lips_on_rim(person.mouth_position(), held)
+            person.update(t, spoon, held)
+            free.update(t, spoon)
+            poses.append(person.head_pose())
+        assert held
+        assert max(float(np.abs(p - poses[0]).max()) for p in poses) < 1e-12, "still on the rim"
+        swayed = np.linalg.norm(free.head_pose()[:3, 3] - poses[0][:3, 3])
+        assert swayed > 0.003, "without the cup the head would have moved"
+        pb.resetBasePositionAndOrientation(cup.body, *rest, physicsClientId=client)
+        t += dt
+        held = cup.lips_on_rim(person.mouth_position(), held)
+        person.update(t, spoon, held)
+        assert not held
+        assert np.linalg.norm(person.head_pose()[:3, 3] - poses[-1][:3, 3]) < 0.001, "no jump"
+        for _ in range(180):
+            t += dt
+            person.update(t, spoon, cup.lips_on_rim(person.mouth_position(), False))
+        assert np.linalg.norm(person.head_pose()[:3, 3] - poses[-1][:3, 3]) > 0.003, "sways on"
+    finally:
+        pb.disconnect(client)

@@ -11,7 +11,8 @@ reproduced alone by ``--runs 1 --seed 20+i``. A run that faults or gets stuck do
 Each run's ``duration_s`` is sim time, from the drink command to the arm back home.
 
 Summary (the JSON keys are a contract): ``runs``, ``succeeded``, ``per_run`` (each ``sips``, ``ml``,
-``spilled_ml``, ``duration_s``), and more.
+``spilled_ml``, ``duration_s``), and more. A run is ``ok`` when some ml reached the mouth, at most
+MAX_SPILL_ML were spilled, and the cup stands back on its stand.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from feedd.events import EventKind
 SIM_TIMEOUT_PER_RUN_S = 400.0
 HOLD_AT_LIPS_S = 2.5  # the person drinks this long once the drink comes, then says less
 WALL_TIMEOUT_S = 1800.0
+MAX_SPILL_ML = 5.0  # a drink that spills more than a teaspoon did not succeed
 FEEL_S = 1.5  # s after a tilt step before the person decides on the next
 
 
@@ -117,13 +119,19 @@ async def _one_drink(daemon: Any, sub: Any, run_index: int) -> dict[str, Any]:
                     )
     truth = _cup_truth(daemon)
     drunk_ml = round(sum(float(s.get("ml", 0.0)) for s in sips), 1)
+    spilled_ml = round(sum(float(s.get("spilled_ml", 0.0)) for s in sips), 1)
     return {
         "sips": len(sips),
         "ml": drunk_ml,
-        "spilled_ml": round(sum(float(s.get("spilled_ml", 0.0)) for s in sips), 1),
+        "spilled_ml": spilled_ml,
         "duration_s": round(clock.now() - start, 1),
-        # a drink succeeded when the person drank (some ml reached the mouth) and the cup is back
-        "ok": stopped is None and drunk_ml > 0.0 and truth is not None and truth.on_table,
+        # a drink succeeded when the person drank (some ml reached the mouth), no more than a teaspoon
+        # went down the chin or on the table, and the cup is back
+        "ok": stopped is None
+        and drunk_ml > 0.0
+        and spilled_ml <= MAX_SPILL_ML
+        and truth is not None
+        and truth.on_table,
         "cup_on_table": None if truth is None else bool(truth.on_table),
         "tilt_deg": [s.get("tilt_deg") for s in sips],
         "faults": [f.get("code") for f in faults],

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import math
 import uuid
 from collections.abc import AsyncIterator, Callable
@@ -64,9 +65,16 @@ from feedd.runtime.machine import Core, StateSpec, Transition, transition
 from feedd.vision.cup import CupSighting, find_cup
 from feedd.vision.occluded_mouth import OccludedMouth, PlaneMouth
 
+log = logging.getLogger(__name__)
+
 PRE_GRASP_M = 0.08  # the open fingers come in along the grasp heading from this far back
 ABOVE_PRE_M = 0.15  # and down to there from this far above (not swung in low over the bowls)
 LIFT_M = 0.12  # the cup is lifted this far straight up before it is carried
+# Fingers round a cup in its grasp close to its diameter within this. Narrower, they hold it off its
+# axis and tipped: in the sim a rim seen 13-14 mm off gave 62-66 mm on the 76 mm cup, held 11-16
+# degrees over, and its drink missed the mouth; square grasps read 75-77 mm.
+GRASP_WIDTH_TOLERANCE_M = 0.004
+GRASP_ATTEMPTS = 2  # an askew grasp is let go, the cup looked at again and taken once more
 PUT_DOWN_CLEARANCE_M = 0.003  # let go this far over where it stood (the planner stops within 5 mm)
 # Between the table and the face the cup passes here (the grasp's heading kept): straight from the
 # grasp posture to the face the Panda's joints 2 and 5 run into their limits (measured in the sim).
@@ -481,10 +489,7 @@ class DrinkFlow(Flow):
     async def _look(self) -> None:
         ctx = self.ctx
         run = self._require_run()
-        try:
-            sighting = await self.sensing.find_cup(ctx)
-        except BadInput:
-            sighting = None
+        sighting = await self._find_cup()
         if sighting is None:
             reason = "there is no cup in view on the table"
             command = self._command
@@ -495,12 +500,26 @@ class DrinkFlow(Flow):
             self.run = None
             await ctx.fire("no_cup")
             return
+        self._aim(run, sighting)
+        if tools.holding(ctx).holding is ToolName.SPOON:
+            await ctx.next("spoon_in_hand", S.CHANGING_TOOL)
+        else:
+            await ctx.next("cup_found", S.GRASPING)
+
+    async def _find_cup(self) -> CupSighting | None:
+        try:
+            return await self.sensing.find_cup(self.ctx)
+        except BadInput:
+            return None
+
+    def _aim(self, run: DrinkRun, sighting: CupSighting) -> None:
+        """Take the cup where ``sighting`` saw it: the grasp heading from the base through its axis."""
         run.cup = sighting
         heading = math.atan2(sighting.axis_top[1], sighting.axis_top[0]) + math.radians(
             GRASP_HEADING_OFFSET_DEG
         )
         run.approach = np.array([math.cos(heading), math.sin(heading), 0.0])
-        ctx.publish(
+        self.ctx.publish(
             EventKind.PERCEPTION,
             sensor="workspace",
             found=True,
@@ -508,10 +527,6 @@ class DrinkFlow(Flow):
             bbox_px=list(sighting.bbox_px),
             frame_stamp=sighting.stamp,
         )
-        if tools.holding(ctx).holding is ToolName.SPOON:
-            await ctx.next("spoon_in_hand", S.CHANGING_TOOL)
-        else:
-            await ctx.next("cup_found", S.GRASPING)
 
     async def _put_spoon_away(self) -> None:
         await tools.put_spoon_away(self.ctx)
@@ -531,7 +546,6 @@ class DrinkFlow(Flow):
     async def _grasp(self) -> None:
         ctx = self.ctx
         run = self._require_run()
-        at, quaternion = self._grasp_rim(run)
         assert run.approach is not None
         opened = await ctx.release()
         if opened.result is GripResult.FAILED:
@@ -540,23 +554,51 @@ class DrinkFlow(Flow):
         if float(np.linalg.norm(ctx.tool_position() - home)) > 0.02:
             await ctx.go_checked("home", ctx.home_goal())  # from the spoon holder, home first
         await self._rim_checked("ready", fixed_goal(*self._ready_pose()))
-        await self._carry_checked("to_transit", TRANSIT, quaternion)
-        pre = at - PRE_GRASP_M * run.approach
-        await self._rim_checked("above_cup", fixed_goal(pre + np.array([0.0, 0.0, ABOVE_PRE_M]), quaternion))
-        await self._carry_checked("to_cup", pre, quaternion)
-        await self._carry_checked("round_cup", at, quaternion)
-        state = await ctx.grasp()
-        ctx.publish_result(
-            tools.ToolChange(ToolName.CUP_RIM.value, "take_cup", state.result.value, state.width)
-        )
-        if state.result is GripResult.FAILED:
-            raise SafetyFault("the gripper failed while closing on the cup")
-        if state.result is not GripResult.HOLDING:
-            ctx.report_fault("cup_missed", "the fingers closed on nothing: the cup was not where it was seen")
-            await ctx.fire("missed")
-            return
-        await self._carry_checked("lift_cup", at + np.array([0.0, 0.0, LIFT_M]), quaternion)
-        await ctx.next("grasped", S.CARRYING)
+        await self._carry_checked("to_transit", TRANSIT, self._grasp_rim(run)[1])
+        radius, _ = self._rim_from_axis()
+        for attempt in range(1, GRASP_ATTEMPTS + 1):
+            at, quaternion = self._grasp_rim(run)
+            above = at - PRE_GRASP_M * run.approach + np.array([0.0, 0.0, ABOVE_PRE_M])
+            await self._rim_checked("above_cup", fixed_goal(above, quaternion))
+            await self._carry_checked("to_cup", at - PRE_GRASP_M * run.approach, quaternion)
+            await self._carry_checked("round_cup", at, quaternion)
+            state = await ctx.grasp()
+            ctx.publish_result(
+                tools.ToolChange(ToolName.CUP_RIM.value, "take_cup", state.result.value, state.width)
+            )
+            if state.result is GripResult.FAILED:
+                raise SafetyFault("the gripper failed while closing on the cup")
+            if state.result is not GripResult.HOLDING:
+                ctx.report_fault(
+                    "cup_missed", "the fingers closed on nothing: the cup was not where it was seen"
+                )
+                await ctx.fire("missed")
+                return
+            if abs(state.width - 2.0 * radius) <= GRASP_WIDTH_TOLERANCE_M:
+                await self._carry_checked("lift_cup", at + np.array([0.0, 0.0, LIFT_M]), quaternion)
+                await ctx.next("grasped", S.CARRYING)
+                return
+            # Askew: the rim is not where the hand's cup frame puts it, so the drink would miss the
+            # lips. Let go where it stands (tipped a little, it rights itself), back out, look again.
+            askew = (
+                f"the fingers closed to {state.width * 1000:.0f} mm on a {2000 * radius:.0f} mm cup: "
+                "it is held off its axis"
+            )
+            opened = await ctx.release()
+            ctx.publish_result(
+                tools.ToolChange(ToolName.CUP_RIM.value, "let_go_askew", opened.result.value, state.width)
+            )
+            if opened.result is GripResult.FAILED:
+                raise SafetyFault("the gripper did not open to let an askew cup go")
+            await self._carry_checked("off_cup", at - PRE_GRASP_M * run.approach, quaternion)
+            await self._carry_checked("up_from_cup", above, quaternion)
+            sighting = None if attempt == GRASP_ATTEMPTS else await self._find_cup()
+            if sighting is None:
+                ctx.report_fault("cup_grasp_askew", f"{askew}; the drink stops, the cup is left standing")
+                await ctx.fire("missed")
+                return
+            log.info("%s; taking it again", askew)
+            self._aim(run, sighting)
 
     async def _carry_to_face(self) -> None:
         ctx = self.ctx
