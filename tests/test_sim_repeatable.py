@@ -50,8 +50,10 @@ def _config(data_dir: Path) -> Config:
 
 @pytest.mark.timeout(900)
 async def test_the_same_seed_gives_the_same_meal_under_load(tmp_path: Path) -> None:
-    quiet = await run_demo(_config(tmp_path / "quiet"), 2)
+    # One bite each (scoop, check, deliver, bite, return): the start race this test found came in the
+    # first tick, and a second bite doubled its time in CI without a path the first does not take.
+    quiet = await run_demo(_config(tmp_path / "quiet"), 1)
     with cores_busy():
-        loaded = await run_demo(_config(tmp_path / "loaded"), 2)
-    assert quiet["bites"] == 2 and quiet["scoops"] >= 2
+        loaded = await run_demo(_config(tmp_path / "loaded"), 1)
+    assert quiet["bites"] == 1 and quiet["scoops"] >= 1
     assert _meal_facts(quiet) == _meal_facts(loaded)
