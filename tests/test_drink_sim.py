@@ -46,11 +46,6 @@ async def _say(daemon: Daemon, kind: CommandKind) -> CommandResult:
     return await daemon.submit(Command(kind, CommandSource.HTTP))
 
 
-# Not yet reliable (issue 9): on held-out seeds 20-32 the drink now succeeds 10 of 13 times
-# (bench/bench_drink.py), the other 3 stalled in the gradient planner (one a tilt with joint 7 at its
-# limit). This seed, in step autonomy, reported face_lost in cup_to_lips (cause not yet found) and put
-# the cup back: safe, but not the sequence asserted here.
-@pytest.mark.xfail(strict=False, reason="drink not yet reliable: planner stalls, face lost before the lips")
 async def test_a_drink_in_step_autonomy_then_an_estop_and_a_cancel_end_safe(tmp_path: Any) -> None:
     config = load_config(
         overrides={

@@ -96,3 +96,18 @@ def test_bad_input_and_bad_params():
         FaceDetectionParams(scale_factor=1.0)
     with pytest.raises(ConfigError, match="cascade"):
         detect_faces(np.zeros((10, 10, 3), np.uint8), FaceDetectionParams(cascade="no_such_cascade.xml"))
+
+
+def test_a_box_no_face_is_as_wide_is_dropped_by_its_metric_width() -> None:
+    """At 0.7 m with fx 300 a 15 cm face spans about 64 px; a 204 px box there spans 48 cm: not a face
+    (sim seed 1 calibrated the drink's mouth 7 cm low on one). A box without depth is kept."""
+    from feedd.drivers.protocol import Intrinsics
+    from feedd.vision.face import FaceBox, face_width_m, plausible_faces
+
+    intrinsics = Intrinsics(640, 480, 300.0, 300.0, 320.0, 240.0)
+    depth = np.full((480, 640), 0.7, np.float32)
+    face, huge, tiny = FaceBox(100, 100, 64, 64), FaceBox(300, 100, 204, 204), FaceBox(50, 300, 20, 20)
+    assert face_width_m(face, depth, intrinsics) == pytest.approx(0.149, abs=0.001)
+    assert plausible_faces([huge, face, tiny], depth, intrinsics) == [face]
+    depth[:, :] = np.nan
+    assert plausible_faces([huge, face], depth, intrinsics) == [huge, face], "no depth: cannot say"

@@ -11,13 +11,20 @@ import numpy as np
 from cv2 import data as cv2_data
 from numpy.typing import NDArray
 
+from feedd.drivers.protocol import Intrinsics
 from feedd.errors import BadInput, ConfigError
+from feedd.vision.geometry import robust_depth
 
 Pixel = tuple[float, float]
 
 # The golden-ratio face model of the drinking paper: the mouth at 1/2 of the width, 7/9 of the height.
 MOUTH_WIDTH_FRACTION = 0.5
 MOUTH_HEIGHT_FRACTION = 7.0 / 9.0
+# What a frontal face's Haar box spans at the depth of its centre (about 15 cm on an adult). A box far
+# wider or narrower is something else: in the sim (seed 1) a 204 px box, 2.5 times the face, calibrated
+# the drink's mouth 7 cm low. A hand or cup in front of the face makes the depth nearer and the width
+# smaller, so the lower bound leaves room for that.
+FACE_WIDTH_RANGE_M = (0.08, 0.30)
 
 
 @dataclass(frozen=True)
@@ -129,3 +136,25 @@ def detect_faces(rgb: NDArray[np.uint8], params: FaceDetectionParams | None = No
         for (x, y, w, h), n in zip(boxes, np.asarray(neighbours).reshape(-1), strict=True)
     ]
     return sorted(faces, key=lambda face: face.area, reverse=True)
+
+
+def face_width_m(face: FaceBox, depth: NDArray[np.float32], intrinsics: Intrinsics) -> float | None:
+    """The box's width in metres at the depth of its centre, or None when the centre has no depth."""
+    distance = robust_depth(depth, face.center, radius=max(2, face.width // 10))
+    return None if distance is None else face.width * distance / intrinsics.fx
+
+
+def plausible_faces(
+    faces: list[FaceBox],
+    depth: NDArray[np.float32],
+    intrinsics: Intrinsics,
+    width_range: tuple[float, float] = FACE_WIDTH_RANGE_M,
+) -> list[FaceBox]:
+    """``faces`` without the boxes whose metric width no face has (a box without depth is kept: the
+    depth cannot say, and what reads the mouth there checks its own depth)."""
+    kept = []
+    for face in faces:
+        width = face_width_m(face, depth, intrinsics)
+        if width is None or width_range[0] <= width <= width_range[1]:
+            kept.append(face)
+    return kept

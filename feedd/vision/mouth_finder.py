@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from feedd.drivers.protocol import FloatArray, Frame
 from feedd.errors import BadInput, SafetyFault
-from feedd.vision.face import FaceBox, FaceDetectionParams, Pixel, detect_faces, mouth_pixel
+from feedd.vision.face import FaceBox, FaceDetectionParams, Pixel, detect_faces, mouth_pixel, plausible_faces
 from feedd.vision.geometry import base_to_camera, camera_to_base, deproject, project
 from feedd.vision.mouth_depth import (
     MouthDepthParams,
@@ -113,7 +113,7 @@ class MouthFinder:
     def calibrate(self, frame: Frame) -> float:
         """Calibrate the offset from one frame where the mouth is in clear view; returns it (m)."""
         depth = self._require_depth(frame)
-        faces = detect_faces(frame.rgb, self.params.face)
+        faces = plausible_faces(detect_faces(frame.rgb, self.params.face), depth, frame.intrinsics)
         if not faces:
             raise BadInput("no face in the calibration frame")
         face = self._choose(faces, frame)

@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 
 from feedd.drivers.protocol import FloatArray, Frame
 from feedd.errors import BadInput
-from feedd.vision.face import FaceBox, FaceDetectionParams, detect_faces, mouth_pixel
+from feedd.vision.face import FaceBox, FaceDetectionParams, detect_faces, mouth_pixel, plausible_faces
 from feedd.vision.geometry import camera_to_base, robust_depth
 from feedd.vision.mouth_depth import (
     FacePlaneParams,
@@ -284,7 +284,7 @@ class OccludedMouth:
         )
         offset = finder.calibrate(frame)
         assert frame.depth is not None  # calibrate refuses a frame without depth
-        faces = detect_faces(frame.rgb, self.params.face)
+        faces = plausible_faces(detect_faces(frame.rgb, self.params.face), frame.depth, frame.intrinsics)
         measured = measure_mouth(frame.depth, frame.intrinsics, faces[0], offset) if faces else None
         triples: list[tuple[float, FloatArray | None] | None] = []
         for triple in self.params.triples:
