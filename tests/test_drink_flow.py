@@ -242,6 +242,30 @@ async def test_a_cup_caught_askew_is_let_go_looked_at_again_and_taken_square(
 
 
 @pytest.mark.parametrize("drinking", [{"autonomy": "bite"}], indirect=True)
+async def test_an_estop_while_the_open_hand_is_at_an_askew_cup_then_cancel_backs_out_before_home(
+    drinking: tuple[Runtime, CupArm, FakeSensing, list[Any]],
+) -> None:
+    runtime, arm, _sensing, events = drinking
+    arm.askew_widths = [0.064]
+    assert (await _submit(runtime, CommandKind.DRINK)).accepted
+    for _ in range(60_000):
+        if any(e.kind is EventKind.TOOL and e.data["action"] == "let_go_askew" for e in events):
+            break
+        await runtime.timers.next_tick()
+    assert (await _submit(runtime, CommandKind.ESTOP)).accepted
+    assert not arm.cup_held, "let go: the open fingers are round the cup"
+    assert (await _submit(runtime, CommandKind.RESET)).accepted
+    await _until(runtime, Core.IDLE)
+    mark = len(events)
+    assert (await _submit(runtime, CommandKind.CANCEL)).state_after == S.RETURNING.value
+    await _until(runtime, Core.IDLE)
+    motions = [e.data["motion"] for e in events[mark:] if e.kind is EventKind.MOTION]
+    names = list(dict.fromkeys(motions))
+    assert names[:2] == ["off_cup", "up_from_cup"] and names[-1] == "home", names
+    assert not arm.cup_held and not arm.cup_dropped_in_air
+
+
+@pytest.mark.parametrize("drinking", [{"autonomy": "bite"}], indirect=True)
 async def test_a_cup_caught_askew_twice_is_left_standing_and_the_drink_stops_with_the_reason(
     drinking: tuple[Runtime, CupArm, FakeSensing, list[Any]],
 ) -> None:

@@ -119,7 +119,10 @@ async def _one_drink(daemon: Any, sub: Any, run_index: int) -> dict[str, Any]:
                     )
     truth = _cup_truth(daemon)
     drunk_ml = round(sum(float(s.get("ml", 0.0)) for s in sips), 1)
-    spilled_ml = round(sum(float(s.get("spilled_ml", 0.0)) for s in sips), 1)
+    # Spilled: everything out of the cup and not drunk in this run's world (a fresh one each run), so a
+    # cup let go askew or shaken on the way counts too, not only what ran over the rim in a sip.
+    in_sips = sum(float(s.get("spilled_ml", 0.0)) for s in sips)
+    spilled_ml = round(max(in_sips, truth.ml_spilled) if truth is not None else in_sips, 1)
     return {
         "sips": len(sips),
         "ml": drunk_ml,

@@ -16,6 +16,13 @@ In bite and auto autonomy the drink command alone runs the flow up to the lips; 
 for the person. Before sub-task 1 the spoon is put in its holder when it is in the hand (a gated tool
 change of its own).
 
+The grasp is checked by the gripper's width: a cup held off its axis reads narrower than its diameter,
+and its rim is not where the hand's cup frame says. Such a cup is let go where it stands (a
+``let_go_askew`` tool event), looked at again and taken once more; askew twice, or not seen again
+near where it was, the drink stops with fault ``cup_grasp_askew``. After a reset that stopped the
+empty hand at the cup, cancel (or a new drink, before its grasp) backs it out along the approach
+before it goes home.
+
 Perception: the cup from the workspace camera's colour classifier (feedd/vision/cup.py); a drink with
 no cup in view is refused (a refused COMMAND event with code ``no_cup``; nothing moved). The mouth from
 the forehead/cheek plane shifted by the person's offset u (feedd/vision/occluded_mouth.py), u
@@ -75,6 +82,9 @@ LIFT_M = 0.12  # the cup is lifted this far straight up before it is carried
 # degrees over, and its drink missed the mouth; square grasps read 75-77 mm.
 GRASP_WIDTH_TOLERANCE_M = 0.004
 GRASP_ATTEMPTS = 2  # an askew grasp is let go, the cup looked at again and taken once more
+# Let go, an askew cup rights itself where it stood; seen farther than this from the first look, it fell
+# or the second look saw something else: not taken again.
+REGRASP_MAX_MOVE_M = 0.03
 PUT_DOWN_CLEARANCE_M = 0.003  # let go this far over where it stood (the planner stops within 5 mm)
 # Between the table and the face the cup passes here (the grasp's heading kept): straight from the
 # grasp posture to the face the Panda's joints 2 and 5 run into their limits (measured in the sim).
@@ -289,11 +299,12 @@ class DrinkFlow(Flow):
     # ------------------------------------------------------------------ declarations
 
     def transitions(self) -> list[Transition]:
-        holding_cup = self._holding_cup
+        holding_cup, at_cup = self._holding_cup, self._open_hand_at_cup
         return [
             transition("drink", Core.IDLE, S.RETURNING, holding_cup),  # after an e-stop: put it back first
             transition("drink", Core.IDLE, S.LOOKING),
             transition("cancel", Core.IDLE, S.RETURNING, holding_cup),
+            transition("cancel", Core.IDLE, S.RETURNING, at_cup),  # back out the way the hand came in
             transition("go", S.AT_LIPS, S.TILTING),
             transition("less", S.AT_LIPS, S.TILTING_BACK, lambda: self.tilt_deg > TILT_EPS_DEG),
             transition("less", S.AT_LIPS, S.MOVING_AWAY),  # upright already: no sip wanted
@@ -414,6 +425,12 @@ class DrinkFlow(Flow):
     def _holding_cup(self) -> bool:
         state = tools.holding(self.ctx)
         return state.result is GripResult.HOLDING and state.holding is not ToolName.SPOON
+
+    def _open_hand_at_cup(self) -> bool:
+        """A reset stopped the empty hand during a drink that had seen its cup (an e-stop while the
+        fingers were round it, letting an askew cup go, or backing out): straight home could sweep the
+        cup over, so the return backs out along the approach first."""
+        return self.ctx.displaced and self.run is not None and self.run.cup is not None
 
     def _require_run(self) -> DrinkRun:
         if self.run is None:
@@ -552,7 +569,10 @@ class DrinkFlow(Flow):
             raise SafetyFault("the gripper did not open")
         home = ctx.kin.tool_pose(ctx.home_q)[:3, 3]
         if float(np.linalg.norm(ctx.tool_position() - home)) > 0.02:
-            await ctx.go_checked("home", ctx.home_goal())  # from the spoon holder, home first
+            # A reset may have left the open hand at the cup: out of it first, then home (from the spoon
+            # holder: home first)
+            await self._back_out_of_cup(run)
+            await ctx.go_checked("home", ctx.home_goal())
         await self._rim_checked("ready", fixed_goal(*self._ready_pose()))
         await self._carry_checked("to_transit", TRANSIT, self._grasp_rim(run)[1])
         radius, _ = self._rim_from_axis()
@@ -592,9 +612,17 @@ class DrinkFlow(Flow):
                 raise SafetyFault("the gripper did not open to let an askew cup go")
             await self._carry_checked("off_cup", at - PRE_GRASP_M * run.approach, quaternion)
             await self._carry_checked("up_from_cup", above, quaternion)
-            sighting = None if attempt == GRASP_ATTEMPTS else await self._find_cup()
-            if sighting is None:
-                ctx.report_fault("cup_grasp_askew", f"{askew}; the drink stops, the cup is left standing")
+            if attempt == GRASP_ATTEMPTS:
+                ctx.report_fault("cup_grasp_askew", f"{askew} twice; the drink stops, the cup was let go")
+                await ctx.fire("missed")
+                return
+            sighting = await self._find_cup()
+            first = run.cup
+            assert first is not None  # aimed before the first approach
+            moved = None if sighting is None else float(np.linalg.norm(sighting.axis_top - first.axis_top))
+            if sighting is None or moved is None or moved > REGRASP_MAX_MOVE_M:
+                seen = "not seen again" if moved is None else f"seen again {100 * moved:.0f} cm away"
+                ctx.report_fault("cup_grasp_askew", f"{askew}; let go, the cup was {seen}: the drink stops")
                 await ctx.fire("missed")
                 return
             log.info("%s; taking it again", askew)
@@ -781,14 +809,8 @@ class DrinkFlow(Flow):
             if self._near_face():
                 await self._away_from_face()
             await self._put_back(run)
-        elif run is not None and run.cup is not None and run.approach is not None:
-            # Empty hand near the cup (a cancel during the grasp): out the way the fingers came in.
-            rim = self._rim_pose()[:3, 3]
-            at, quaternion = self._grasp_rim(run)
-            if float(np.linalg.norm(rim - at)) < PRE_GRASP_M + 0.03:
-                pre = at - PRE_GRASP_M * run.approach
-                await self._carry_checked("off_cup", pre, quaternion)
-                await self._carry_checked("up_from_cup", pre + np.array([0.0, 0.0, ABOVE_PRE_M]), quaternion)
+        elif run is not None:
+            await self._back_out_of_cup(run)  # empty hand near the cup (a cancel during the grasp)
         if held.holding is not ToolName.SPOON and run is not None and run.cup is not None:
             # Back the way the hand came: the transit, the ready pose, then home.
             if float(np.linalg.norm(self._rim_pose()[:3, 3] - TRANSIT)) > 0.02:
@@ -810,6 +832,17 @@ class DrinkFlow(Flow):
         self.last, self.run = run, None
         self.tilt_deg = 0.0
         await ctx.fire("returned")
+
+    async def _back_out_of_cup(self, run: DrinkRun) -> None:
+        """An empty hand round or near the cup goes out the way the fingers came in, then up."""
+        if run.cup is None or run.approach is None:
+            return
+        rim = self._rim_pose()[:3, 3]
+        at, quaternion = self._grasp_rim(run)
+        if float(np.linalg.norm(rim - at)) < PRE_GRASP_M + 0.03:
+            pre = at - PRE_GRASP_M * run.approach
+            await self._carry_checked("off_cup", pre, quaternion)
+            await self._carry_checked("up_from_cup", pre + np.array([0.0, 0.0, ABOVE_PRE_M]), quaternion)
 
     async def _put_back(self, run: DrinkRun | None) -> None:
         """Carry the cup upright to over where it stood, lower it onto the table, let go, back off."""
