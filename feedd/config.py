@@ -628,6 +628,14 @@ class DrinkConfig(Strict):
     tilt_speed_dps: float = Field(
         8.0, ge=1.0, le=30.0, description="How fast the cup tilts on its orbit about the rim, degrees/s."
     )
+    grasp_width_tolerance_m: float = Field(
+        0.004,
+        ge=0.0005,
+        le=0.03,
+        description="A grasp is square when the fingers close to the cup's diameter (from its rim tool "
+        "frame) within this, m; narrower or wider, the cup is let go and taken again. 4 mm fits the "
+        "sim's rigid straight cup; widen it for a tapered or soft cup.",
+    )
 
 
 class GiveConfig(Strict):

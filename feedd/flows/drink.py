@@ -77,10 +77,9 @@ log = logging.getLogger(__name__)
 PRE_GRASP_M = 0.08  # the open fingers come in along the grasp heading from this far back
 ABOVE_PRE_M = 0.15  # and down to there from this far above (not swung in low over the bowls)
 LIFT_M = 0.12  # the cup is lifted this far straight up before it is carried
-# Fingers round a cup in its grasp close to its diameter within this. Narrower, they hold it off its
-# axis and tipped: in the sim a rim seen 13-14 mm off gave 62-66 mm on the 76 mm cup, held 11-16
-# degrees over, and its drink missed the mouth; square grasps read 75-77 mm.
-GRASP_WIDTH_TOLERANCE_M = 0.004
+# Fingers round a cup in its grasp close to its diameter within drink.grasp_width_tolerance_m. Narrower,
+# they hold it off its axis and tipped: in the sim a rim seen 13-14 mm off gave 62-66 mm on the 76 mm
+# cup, held 11-16 degrees over, and its drink missed the mouth; square grasps read 75-77 mm.
 GRASP_ATTEMPTS = 2  # an askew grasp is let go, the cup looked at again and taken once more
 # Let go, an askew cup rights itself where it stood; seen farther than this from the first look, it fell
 # or the second look saw something else: not taken again.
@@ -594,7 +593,7 @@ class DrinkFlow(Flow):
                 )
                 await ctx.fire("missed")
                 return
-            if abs(state.width - 2.0 * radius) <= GRASP_WIDTH_TOLERANCE_M:
+            if abs(state.width - 2.0 * radius) <= ctx.config.drink.grasp_width_tolerance_m:
                 await self._carry_checked("lift_cup", at + np.array([0.0, 0.0, LIFT_M]), quaternion)
                 await ctx.next("grasped", S.CARRYING)
                 return
