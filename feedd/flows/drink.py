@@ -603,14 +603,8 @@ class DrinkFlow(Flow):
                 f"the fingers closed to {state.width * 1000:.0f} mm on a {2000 * radius:.0f} mm cup: "
                 "it is held off its axis"
             )
-            opened = await ctx.release()
-            ctx.publish_result(
-                tools.ToolChange(ToolName.CUP_RIM.value, "let_go_askew", opened.result.value, state.width)
-            )
-            if opened.result is GripResult.FAILED:
-                raise SafetyFault("the gripper did not open to let an askew cup go")
-            await self._carry_checked("off_cup", at - PRE_GRASP_M * run.approach, quaternion)
-            await self._carry_checked("up_from_cup", above, quaternion)
+            await self._let_go("let_go_askew", "an askew cup", width=state.width)
+            await self._out_of_cup(run, at, quaternion)
             if attempt == GRASP_ATTEMPTS:
                 ctx.report_fault("cup_grasp_askew", f"{askew} twice; the drink stops, the cup was let go")
                 await ctx.fire("missed")
@@ -618,9 +612,11 @@ class DrinkFlow(Flow):
             sighting = await self._find_cup()
             first = run.cup
             assert first is not None  # aimed before the first approach
-            moved = None if sighting is None else float(np.linalg.norm(sighting.axis_top - first.axis_top))
-            if sighting is None or moved is None or moved > REGRASP_MAX_MOVE_M:
-                seen = "not seen again" if moved is None else f"seen again {100 * moved:.0f} cm away"
+            moved = (
+                math.inf if sighting is None else float(np.linalg.norm(sighting.axis_top - first.axis_top))
+            )
+            if sighting is None or moved > REGRASP_MAX_MOVE_M:
+                seen = "not seen again" if sighting is None else f"seen again {100 * moved:.0f} cm away"
                 ctx.report_fault("cup_grasp_askew", f"{askew}; let go, the cup was {seen}: the drink stops")
                 await ctx.fire("missed")
                 return
@@ -839,13 +835,28 @@ class DrinkFlow(Flow):
         rim = self._rim_pose()[:3, 3]
         at, quaternion = self._grasp_rim(run)
         if float(np.linalg.norm(rim - at)) < PRE_GRASP_M + 0.03:
-            pre = at - PRE_GRASP_M * run.approach
-            await self._carry_checked("off_cup", pre, quaternion)
-            await self._carry_checked("up_from_cup", pre + np.array([0.0, 0.0, ABOVE_PRE_M]), quaternion)
+            await self._out_of_cup(run, at, quaternion)
+
+    async def _out_of_cup(self, run: DrinkRun, at: FloatArray, quaternion: FloatArray) -> None:
+        """From round the cup (the rim pivot at ``at``) back along the approach, then up: the way the
+        open fingers came in."""
+        assert run.approach is not None
+        pre = at - PRE_GRASP_M * run.approach
+        await self._carry_checked("off_cup", pre, quaternion)
+        await self._carry_checked("up_from_cup", pre + np.array([0.0, 0.0, ABOVE_PRE_M]), quaternion)
+
+    async def _let_go(self, action: str, what: str, width: float | None = None) -> None:
+        """Open the fingers and log it as ``action`` (with ``width``, default the opening reported)."""
+        state = await self.ctx.release()
+        reported = state.width if width is None else width
+        self.ctx.publish_result(
+            tools.ToolChange(ToolName.CUP_RIM.value, action, state.result.value, reported)
+        )
+        if state.result is GripResult.FAILED:
+            raise SafetyFault(f"the gripper did not open to let {what} go")
 
     async def _put_back(self, run: DrinkRun | None) -> None:
         """Carry the cup upright to over where it stood, lower it onto the table, let go, back off."""
-        ctx = self.ctx
         rim = self._rim_pose()
         if run is None or run.cup is None or run.approach is None:
             # A cup held with no record of where it stood (after a restart): down where it is, slowly.
@@ -855,15 +866,8 @@ class DrinkFlow(Flow):
             await self._carry_checked("to_transit", TRANSIT, upright_toward(run.approach))
         await self._carry_checked("over_spot", at + np.array([0.0, 0.0, LIFT_M]), quaternion)
         await self._carry_checked("put_down", at + np.array([0.0, 0.0, PUT_DOWN_CLEARANCE_M]), quaternion)
-        state = await ctx.release()
-        ctx.publish_result(
-            tools.ToolChange(ToolName.CUP_RIM.value, "put_back_cup", state.result.value, state.width)
-        )
-        if state.result is GripResult.FAILED:
-            raise SafetyFault("the gripper did not open to let the cup go")
-        await self._carry_checked("off_cup", at - PRE_GRASP_M * run.approach, quaternion)
-        up = at - PRE_GRASP_M * run.approach + np.array([0.0, 0.0, ABOVE_PRE_M])
-        await self._carry_checked("up_from_cup", up, quaternion)
+        await self._let_go("put_back_cup", "the cup")
+        await self._out_of_cup(run, at, quaternion)
 
     def shutdown(self) -> None:
         self.run = None
