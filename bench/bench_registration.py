@@ -48,6 +48,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from feedd.drivers.protocol import DriverOptions, FloatArray, Frame
+from feedd.motion.rotations import rotation_vector_to_matrix
 from feedd.vision.face import detect_faces
 from feedd.vision.geometry import base_to_camera
 from feedd.vision.head_model import HeadModel, build_head_model, face_landmarks, scene_cloud
@@ -60,7 +61,6 @@ from feedd.vision.head_registration import (
     icp,
     landmark_translation,
     load_do_maps,
-    rotation_vector_matrix,
 )
 from sim.driver import create_driver
 
@@ -224,7 +224,7 @@ def _basin(
             got = register(model, scene, rotation, translation + distance * direction)
             result.basin[f"{100 * distance:g} cm"].append(final_error(got))
         for angle in ROTATION_STARTS:
-            turned = rotation_vector_matrix(math.radians(angle) * direction) @ rotation
+            turned = rotation_vector_to_matrix(math.radians(angle) * direction) @ rotation
             got = register(model, scene, turned, translation)
             result.basin[f"{angle:g} deg"].append(final_error(got))
 

@@ -11,8 +11,9 @@ import pytest
 
 from feedd.drivers.protocol import DriverOptions, FloatArray
 from feedd.errors import BadInput
+from feedd.motion.rotations import rotation_vector_to_matrix
 from feedd.vision.face import detect_faces
-from feedd.vision.geometry import base_to_camera
+from feedd.vision.geometry import base_to_camera, kabsch
 from feedd.vision.head_model import (
     HeadModel,
     build_head_model,
@@ -29,10 +30,8 @@ from feedd.vision.head_registration import (
     DoTrainingParams,
     do_register,
     icp,
-    kabsch,
     landmark_translation,
     load_do_maps,
-    rotation_vector_matrix,
     save_do_maps,
     train_do,
 )
@@ -67,7 +66,7 @@ def _rotation_error_deg(a: FloatArray, b: FloatArray) -> float:
 def test_kabsch_recovers_an_exact_rigid_transform() -> None:
     rng = np.random.default_rng(1)
     source = rng.normal(size=(50, 3))
-    rotation = rotation_vector_matrix(np.array([0.3, -0.5, 0.9]))
+    rotation = rotation_vector_to_matrix(np.array([0.3, -0.5, 0.9]))
     target = source @ rotation.T + np.array([0.1, -0.2, 0.3])
     r, t = kabsch(source, target)
     assert np.allclose(r, rotation, atol=1e-9) and np.allclose(t, [0.1, -0.2, 0.3], atol=1e-9)
@@ -77,7 +76,7 @@ def test_kabsch_recovers_an_exact_rigid_transform() -> None:
 def test_icp_recovers_a_known_rigid_transform_of_a_synthetic_cloud() -> None:
     rng = np.random.default_rng(2)
     model = voxel_downsample(_bumpy_patch(rng, 4000), 0.006)
-    truth_rotation = rotation_vector_matrix(np.radians([4.0, -6.0, 8.0]))
+    truth_rotation = rotation_vector_to_matrix(np.radians([4.0, -6.0, 8.0]))
     truth_translation = np.array([0.012, -0.008, 0.60])
     # The scene is another sampling of the moved surface, with depth noise: no point is a model point.
     scene = _bumpy_patch(rng, 4000) @ truth_rotation.T + truth_translation
@@ -96,7 +95,7 @@ def test_icp_reports_not_converged_for_a_hopeless_start_instead_of_a_pose() -> N
     far = icp(model, scene, np.eye(3), np.array([0.5, 0.0, 0.6]))  # 50 cm off: nothing pairs
     assert not far.converged and far.inlier_fraction == 0.0
     flipped = icp(
-        model, scene, rotation_vector_matrix(np.array([0.0, math.pi, 0.0])), np.array([0.0, 0.0, 0.6])
+        model, scene, rotation_vector_to_matrix(np.array([0.0, math.pi, 0.0])), np.array([0.0, 0.0, 0.6])
     )
     assert not flipped.converged or _rotation_error_deg(flipped.rotation, np.eye(3)) < 2.0
 

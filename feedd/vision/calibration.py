@@ -32,6 +32,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from feedd.drivers.protocol import FloatArray, Frame, Intrinsics
+from feedd.vision.geometry import kabsch
 from feedd.vision.objects import TablePlane, deproject_image
 
 # Three points closer to a line than this (m: the smallest height of their triangle) fix no rotation
@@ -76,15 +77,10 @@ def fit_rigid_transform(points_in_camera: ArrayLike, points_in_base: ArrayLike) 
             f"the points are nearly on a line ({spread * 1000:.0f} mm off it; "
             f"need {MIN_SPREAD * 1000:.0f} mm)"
         )
-    camera_centre, base_centre = camera.mean(axis=0), base.mean(axis=0)
-    covariance = (camera - camera_centre).T @ (base - base_centre)
-    u, _, vt = np.linalg.svd(covariance)
-    # A reflection fits mirrored points as well as a rotation does; a camera is never mirrored.
-    flip = np.diag([1.0, 1.0, math.copysign(1.0, float(np.linalg.det(vt.T @ u.T)))])
-    rotation = vt.T @ flip @ u.T
+    rotation, translation = kabsch(camera, base)
     transform = np.eye(4)
     transform[:3, :3] = rotation
-    transform[:3, 3] = base_centre - rotation @ camera_centre
+    transform[:3, 3] = translation
     residuals = np.linalg.norm(camera @ rotation.T + transform[:3, 3] - base, axis=1)
     return RigidFit(transform, residuals, spread)
 

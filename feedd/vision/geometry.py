@@ -94,3 +94,18 @@ def robust_depth(
     if valid.size == 0 or valid.size < min_valid_fraction * window.size:
         return None
     return float(np.median(valid))
+
+
+def kabsch(source: ArrayLike, target: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """The rotation R and translation t minimising sum |R source_i + t - target_i|^2 (both (N, 3),
+    N >= 3; Kabsch's SVD). A reflection fits mirrored points as well as a rotation does; a rigid body
+    (a camera mount, a head) is never mirrored, so the last axis's sign is fixed to keep det R = +1."""
+    source = np.asarray(source, dtype=np.float64)
+    target = np.asarray(target, dtype=np.float64)
+    source_mean, target_mean = source.mean(axis=0), target.mean(axis=0)
+    covariance = (source - source_mean).T @ (target - target_mean)
+    u, _, vt = np.linalg.svd(covariance)
+    flip = np.diag([1.0, 1.0, math.copysign(1.0, float(np.linalg.det(vt.T @ u.T)))])
+    rotation: FloatArray = vt.T @ flip @ u.T
+    translation: FloatArray = target_mean - rotation @ source_mean
+    return rotation, translation

@@ -26,10 +26,11 @@ from typing import Final
 
 import numpy as np
 from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation
 
 from feedd.drivers.protocol import FloatArray
 from feedd.errors import BadInput
+from feedd.motion.rotations import rotation_vector_to_matrix
+from feedd.vision.geometry import kabsch
 from feedd.vision.head_model import HeadModel
 
 DO_MAPS_FORMAT: Final = "feedd.head_do/1"
@@ -46,22 +47,6 @@ class Registration:
     # steps settled or DO's maps were all applied.
     converged: bool
     inlier_fraction: float  # of the model points, scene within the inlier distance
-
-
-def rotation_vector_matrix(vector: FloatArray) -> FloatArray:
-    result: FloatArray = Rotation.from_rotvec(vector).as_matrix()
-    return result
-
-
-def kabsch(source: FloatArray, target: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """The rotation and translation minimising sum |R source_i + t - target_i|^2 (both (N, 3), N >= 3)."""
-    source_mean, target_mean = source.mean(axis=0), target.mean(axis=0)
-    covariance = (source - source_mean).T @ (target - target_mean)
-    u, _, vt = np.linalg.svd(covariance)
-    # The sign fix keeps a proper rotation (det +1) when the best orthogonal fit is a reflection.
-    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
-    rotation: FloatArray = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-    return rotation, target_mean - rotation @ source_mean
 
 
 def landmark_translation(model: HeadModel, scene_landmarks: FloatArray) -> FloatArray:
@@ -209,7 +194,7 @@ class DoFeature:
 
 def _placed_inverse(scene: FloatArray, x: FloatArray) -> FloatArray:
     """The scene (model frame) seen from the model moved by x: R(w)^T (q - tau)."""
-    result: FloatArray = (scene - x[3:]) @ rotation_vector_matrix(x[:3])
+    result: FloatArray = (scene - x[3:]) @ rotation_vector_to_matrix(x[:3])
     return result
 
 
@@ -286,7 +271,7 @@ def training_scene(
         along = points @ direction
         cut = np.quantile(along, 1.0 - rng.uniform(0.0, params.max_occluded_fraction))
         points = points[along <= cut]
-    moved = points @ rotation_vector_matrix(x[:3]).T + x[3:]
+    moved = points @ rotation_vector_to_matrix(x[:3]).T + x[3:]
     moved = moved + rng.normal(scale=params.point_noise, size=moved.shape)
     return np.vstack([moved, clutter]) if len(clutter) else moved
 
@@ -377,11 +362,13 @@ def do_register(
         before = x
         x = x - step
         if iterations >= len(maps.maps):
-            moved = model @ rotation_vector_matrix(x[:3]).T - model @ rotation_vector_matrix(before[:3]).T
+            moved = (
+                model @ rotation_vector_to_matrix(x[:3]).T - model @ rotation_vector_to_matrix(before[:3]).T
+            )
             moved += x[3:] - before[3:]
             if float(np.sqrt(np.mean(np.sum(moved**2, axis=1)))) < params.tolerance:
                 break
-    final_rotation = rotation @ rotation_vector_matrix(x[:3])
+    final_rotation = rotation @ rotation_vector_to_matrix(x[:3])
     final_translation = rotation @ x[3:] + translation
     fraction, rmse = _inliers(
         model @ final_rotation.T + final_translation, cKDTree(scene), params.inlier_distance
