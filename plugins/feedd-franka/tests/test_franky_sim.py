@@ -32,8 +32,16 @@ async def _move_wrist(driver: Driver, delta: float, seconds: float) -> None:
 async def test_halt_from_another_thread_stops_within_a_tick(franka: Driver) -> None:
     arm = franka.arm
     await arm.enable()
-    await _move_wrist(franka, 0.5, 0.1)  # as the conformance check: braking from faster takes longer
-    assert np.max(np.abs(arm.joint_state().velocities)) > 0.05  # it is moving
+    # As the conformance check: braking from faster takes longer. The ramp up is wall-clock time, so a
+    # loaded CI machine may need more than the nominal 0.1 s of commands before the wrist is moving.
+    target = arm.joint_state().positions.copy()
+    target[6] += 0.5
+    for _ in range(50):
+        arm.command_joints(target)
+        await franka.clock.advance(0.02)
+        if np.max(np.abs(arm.joint_state().velocities)) > 0.05:
+            break
+    assert np.max(np.abs(arm.joint_state().velocities)) > 0.05, "the wrist never started moving"
     halted_at = time.monotonic()
     await asyncio.to_thread(arm.halt)
     await franka.clock.advance(0.02)
