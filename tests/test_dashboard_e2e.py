@@ -195,6 +195,7 @@ async def test_drink_give_and_the_object_table_render_and_send(tmp_path: Path) -
             "sub_task": "4 tilt",
             "tilt_deg": 20.0,
             "tilt_max_deg": 45.0,
+            "can_tilt_back": True,
             "sips": [{"ml": 12.0, "spilled_ml": 0.5}],
             "cup": {"ml_left": 138.0},
         },
@@ -230,6 +231,14 @@ async def test_drink_give_and_the_object_table_render_and_send(tmp_path: Path) -
             assert "12.0 ml" in await tab.text_content("#drink-sips")
             assert "0.5 ml spilled" in await tab.text_content("#drink-sips")
             assert await tab.is_hidden("#give-box")
+            # Moving away with a residual tilt: "less" would be refused, so it is not offered.
+            moving_away = {"sub_task": "6 move away", "tilt_deg": 3.0, "can_tilt_back": False}
+            controller.flow_status = {
+                **controller.flow_status,
+                "drink": {**controller.flow_status["drink"], **moving_away},
+            }
+            controller.set_state(State.IDLE, "test")  # a state event: the page asks for the status
+            await tab.wait_for_selector("#btn-less", state="hidden")
 
             # The give flow now: waiting for "open", with two objects on the table.
             controller.flow_status = {
@@ -249,6 +258,7 @@ async def test_drink_give_and_the_object_table_render_and_send(tmp_path: Path) -
                 "document.querySelectorAll('#objects-overlay rect.object-box').length === 2"
             )
             assert "bottle (right)" in await tab.text_content("#objects-line")
+            assert (await tab.text_content("#objects-line")).startswith("Table: ")  # no age: a fresh picture
             await tab.click("#objects-overlay rect[data-object='3']")
             await tab.wait_for_function(
                 "document.getElementById('jobs-message').textContent.startsWith('Give')"
@@ -262,6 +272,26 @@ async def test_drink_give_and_the_object_table_render_and_send(tmp_path: Path) -
                 "document.getElementById('jobs-message').textContent.startsWith('Calibrate camera: ')"
             )
             assert "not available" in await tab.text_content("#jobs-message")
+
+            # The camera stopped looking 42 s ago: the caption says the picture is old.
+            controller.flow_status = {
+                **controller.flow_status,
+                "objects": [{**o, "age_s": 42.0} for o in controller.flow_status["objects"]],
+            }
+            controller.set_state(State.IDLE, "test")
+            await tab.wait_for_function(
+                "document.getElementById('objects-line').textContent.startsWith('Table as seen 42 s ago: ')"
+            )
+            assert await tab.locator("#objects-overlay.stale").count() == 1
+
+            # An askew grasp let go: the page says why, in words, with the width the fingers closed to.
+            daemon.bus.publish(
+                EventKind.TOOL, tool="cup_rim", action="let_go_askew", result="empty", width=0.064
+            )
+            await tab.wait_for_function(
+                "document.getElementById('tool-line').textContent.startsWith('Let the cup go: it was held')"
+            )
+            assert "(64 mm)" in await tab.text_content("#tool-line")
 
             daemon.bus.publish(EventKind.SIP, ml=12.0, spilled_ml=0.5, source="switch", command_id=4)
             daemon.bus.publish(

@@ -279,6 +279,8 @@ async def test_a_cup_caught_askew_twice_is_left_standing_and_the_drink_stops_wit
     states = [e.data["state"] for e in events if e.kind is EventKind.STATE]
     assert S.CARRYING.value not in states, "an askew cup is never carried"
     assert arm.grasps == 2 and not arm.cup_held and not arm.cup_dropped_in_air
+    done = [e.data for e in events if e.kind is EventKind.TOOL and e.data.get("action") == "drink_done"]
+    assert [d["result"] for d in done] == ["grasp_askew"], done
 
 
 @pytest.mark.parametrize("drinking", [{"autonomy": "bite"}], indirect=True)

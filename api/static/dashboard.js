@@ -225,7 +225,7 @@
     $("drink-box").hidden = !showDrink;
     if (showDrink) {
       $("drink-step").textContent = drinking ? stepWords(drink.sub_task) : "last drink";
-      $("btn-less").hidden = !(drinking && Number(drink.tilt_deg) > 0); // Go tilts on; this tilts back
+      $("btn-less").hidden = !(drinking && drink.can_tilt_back); // Go tilts on; this tilts back
       const max = Number(drink.tilt_max_deg) || 0;
       const tilt = Number(drink.tilt_deg) || 0;
       $("drink-tilt").max = max > 0 ? max : 1;
@@ -253,6 +253,8 @@
   }
 
   const objectId = (obj) => (obj.id != null ? obj.id : obj.object_id != null ? obj.object_id : obj.name);
+
+  const STALE_TABLE_S = 5; // the table camera runs at a few Hz while it looks: older is a past picture
 
   function drawObjects() {
     const overlay = $("objects-overlay");
@@ -284,8 +286,14 @@
       rect.addEventListener("click", pick);
       rect.addEventListener("keydown", (e) => { if (e.key === "Enter" || e.key === " ") { e.preventDefault(); pick(); } });
     });
+    // The camera looks at the table only while a job needs it: an older picture says how old it is,
+    // so a cup shown on its stand while the robot holds it is not taken for the present.
+    const ages = objects.map((o) => Number(o.age_s)).filter((a) => isFinite(a));
+    const age = ages.length ? Math.min(...ages) : 0;
+    const seen = age > STALE_TABLE_S ? `Table as seen ${Math.round(age)} s ago` : "Table";
+    overlay.classList.toggle("stale", age > STALE_TABLE_S);
     $("objects-line").textContent = named.length
-      ? `Table: ${named.join(", ")}. Tap one to have it given.` : "Table: no objects seen yet";
+      ? `${seen}: ${named.join(", ")}. Tap one to have it given.` : "Table: no objects seen yet";
   }
 
   $("give-form").addEventListener("submit", async (e) => {
@@ -308,9 +316,35 @@
     }
   });
 
+  const DRINK_ENDS = {
+    done: "The drink is done: the cup is back on the table",
+    cancelled: "The drink was cancelled: the cup is back on the table",
+    face_lost: "The drink stopped: the face was lost from view",
+    missed: "The drink stopped: the hand did not hold the cup",
+    grasp_askew: "The drink stopped: the cup could not be held square, so it was left standing",
+  };
+
+  // What a tool change means to the person watching: why the hand let a cup go, not an action code.
+  function toolWords(data) {
+    const mm = isFinite(Number(data.width)) && data.width !== null ? ` (${Math.round(1000 * Number(data.width))} mm)` : "";
+    const thing = typeof data.object === "string" && data.object ? `the ${data.object}` : "the object";
+    const empty = data.result === "empty" ? ": the fingers closed on nothing" : data.result === "failed" ? ": the gripper failed" : "";
+    switch (`${data.tool}/${data.action}`) {
+      case "spoon/take": return `Took the spoon from its holder${empty}`;
+      case "spoon/put_away": return "Put the spoon in its holder";
+      case "cup_rim/take_cup": return `Closed the hand on the cup${mm}${empty}`;
+      case "cup_rim/let_go_askew": return `Let the cup go: it was held off its axis${mm}; looking at it again`;
+      case "cup_rim/put_back_cup": return "Put the cup back and let go";
+      case "cup_rim/drink_done": return DRINK_ENDS[data.result] || `The drink ended: ${spaced(data.result || "done")}`;
+      case "object/grasped": return `Picked up ${thing}${mm}`;
+      case "object/released": return `Let go of ${thing}`;
+      default: return null;
+    }
+  }
+
   function onTool(data) {
     const what = [data.tool, data.action, data.result].filter((v) => typeof v === "string" && v);
-    $("tool-line").textContent = "Tool change: " + (what.length ? what.map(spaced).join(" · ").toLowerCase()
+    $("tool-line").textContent = toolWords(data) || "Tool change: " + (what.length ? what.map(spaced).join(" · ").toLowerCase()
       : Object.entries(data).filter(([, v]) => typeof v === "string").map(([k, v]) => `${k} ${v}`).join(", "));
   }
 

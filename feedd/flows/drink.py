@@ -272,7 +272,7 @@ class DrinkRun:
     approach: FloatArray | None = None  # horizontal unit: the line from the base to the cup
     sips: list[dict[str, Any]] = field(default_factory=list)
     sip: SipRun | None = None
-    result: str = ""
+    result: str = ""  # "" while it runs; then cancelled | face_lost | missed | grasp_askew (done if none)
 
 
 def _rounded(v: FloatArray) -> list[float]:
@@ -367,7 +367,11 @@ class DrinkFlow(Flow):
             )
             self.tilt_deg = 0.0
         if trigger in ("cancel", "face_lost", "missed") and self.run is not None:
-            self.run.result = {"cancel": "cancelled", "face_lost": "face_lost", "missed": "missed"}[trigger]
+            # a step that named its reason first (an askew grasp) keeps it
+            self.run.result = (
+                self.run.result
+                or {"cancel": "cancelled", "face_lost": "face_lost", "missed": "missed"}[trigger]
+            )
 
     def waiting_for(self, state: StrEnum) -> str | None:
         if state is not S.AT_LIPS:
@@ -392,6 +396,8 @@ class DrinkFlow(Flow):
                 "sub_task": SUB_TASKS.get(self.ctx.state),
                 "tilt_deg": round(self.tilt_deg, 1),
                 "tilt_max_deg": self.ctx.settings.drink_tilt_max_deg,
+                # "less" tilts back only at the lips: not while tilting, moving away or returning
+                "can_tilt_back": self.ctx.state is S.AT_LIPS and self.tilt_deg > TILT_EPS_DEG,
                 "sips": [] if run is None else list(run.sips),
                 "cup": None
                 if cup is None
@@ -607,6 +613,7 @@ class DrinkFlow(Flow):
             await self._out_of_cup(run, at, quaternion)
             if attempt == GRASP_ATTEMPTS:
                 ctx.report_fault("cup_grasp_askew", f"{askew} twice; the drink stops, the cup was let go")
+                run.result = "grasp_askew"
                 await ctx.fire("missed")
                 return
             sighting = await self._find_cup()
@@ -618,6 +625,7 @@ class DrinkFlow(Flow):
             if sighting is None or moved > REGRASP_MAX_MOVE_M:
                 seen = "not seen again" if sighting is None else f"seen again {100 * moved:.0f} cm away"
                 ctx.report_fault("cup_grasp_askew", f"{askew}; let go, the cup was {seen}: the drink stops")
+                run.result = "grasp_askew"
                 await ctx.fire("missed")
                 return
             log.info("%s; taking it again", askew)
