@@ -329,7 +329,8 @@ def train_do(
 
 @dataclass(frozen=True)
 class DoParams:
-    # Once a map's step moves the model's points by less than this (RMS), the rest will not help.
+    # The repeats of the last map (extra_last_map_steps) stop once a step moves the model's points by
+    # less than this (RMS). The learned maps always all run: each was trained on the one before's output.
     tolerance: float = 1e-4  # m
     inlier_distance: float = 0.01  # m (as IcpParams)
     min_inlier_fraction: float = 0.5
