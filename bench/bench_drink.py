@@ -111,7 +111,12 @@ async def main(runs: int, seed: int) -> dict[str, Any]:
         "seeds": summary["seeds"],
         "succeeded": summary["succeeded"],
         "failed": {
-            r["seed"]: r.get("stopped") or r.get("faults") or r.get("refused") for r in per_run if not r["ok"]
+            r["seed"]: r.get("stopped")
+            or r.get("faults")
+            or r.get("refused")
+            or ({"knocked_mm": r["knocked_mm"]} if r.get("knocked_mm") else None)
+            for r in per_run
+            if not r["ok"]
         },
         "drink_sim_s": {
             "median": round(statistics.median(drink_s), 1) if drink_s else None,
@@ -127,7 +132,17 @@ async def main(runs: int, seed: int) -> dict[str, Any]:
         "per_run": [
             {
                 k: r.get(k)
-                for k in ("seed", "ok", "sips", "ml", "spilled_ml", "duration_s", "wall_s", "faults")
+                for k in (
+                    "seed",
+                    "ok",
+                    "sips",
+                    "ml",
+                    "spilled_ml",
+                    "duration_s",
+                    "wall_s",
+                    "faults",
+                    "knocked_mm",
+                )
             }
             for r in per_run
         ],

@@ -10,10 +10,10 @@ posture the whole tilt is run on the kinematic model, nothing else: no sim, no r
 tilts "clear" when the tilt reaches its end and joints 1-4 (shoulder and elbow, what swings at the
 face) each move less than 0.5 rad. Two grasps of the same cup: the sim's side grasp (``CUP_RIM``), and
 the hand turned 180 degrees about its approach axis, which holds the same cup with joint 7 half a turn
-away (its rim frame composed from the GRASP and CUP_RIM frames).
+away (feedd.motion.tools.turned_half; the drink flow's grasp with ``drink.hand_turned``).
 
 It prints, per grasp and face, the postures found and how many tilt clear, and joint 7 at the lips and
-at the end for the best one. The drink flow grasps with the side grasp today; see README (drink).
+at the end for the best one.
 """
 
 from __future__ import annotations
@@ -25,12 +25,12 @@ from typing import Any
 
 import numpy as np
 
-from feedd.drivers.protocol import FloatArray, ToolFrame, ToolName
+from feedd.drivers.protocol import FloatArray, ToolName
 from feedd.motion.drink import TiltGoal, lips_pose
 from feedd.motion.motion import Motion, MotionResult
 from feedd.motion.panda_model import PandaKinematics
 from feedd.motion.planner import GradientPlanner, PlannerParams
-from feedd.motion.tools import with_tool
+from feedd.motion.tools import turned_half, with_tool
 from sim.tools import tool_frames
 
 TILT_DEG = 70.0
@@ -44,14 +44,6 @@ FACES = [  # (mouth offset m, face yaw offset degrees)
     ((0.0, 0.04, 0.0), 10.0),
     ((-0.03, -0.04, 0.02), -10.0),
 ]
-
-
-def turned_frame(rim: FloatArray, grasp: FloatArray) -> FloatArray:
-    """The rim frame of the same cup held with the hand turned half a turn about its approach axis (the
-    GRASP frame's z, through the grasp point): a parallel gripper holds a round cup either way."""
-    half_turn = np.diag([-1.0, -1.0, 1.0, 1.0])
-    turned: FloatArray = grasp @ half_turn @ np.linalg.inv(grasp) @ rim
-    return turned
 
 
 def _solve(
@@ -87,16 +79,13 @@ def _tilt(
 def measure(trials: int, seed: int) -> dict[str, Any]:
     base = PandaKinematics()
     frames = tool_frames()
-    rim = frames[ToolName.CUP_RIM].offset
-    grasps = {
-        "side": rim,
-        "side_turned_half": turned_frame(rim, frames[ToolName.GRASP].offset),
-    }
+    rim = frames[ToolName.CUP_RIM]
+    grasps = {"side": rim, "side_turned_half": turned_half(rim, frames[ToolName.GRASP])}
     lower = np.asarray(base.limits.lower)
     upper = np.asarray(base.limits.upper)
     out: dict[str, Any] = {"trials": trials, "seed": seed, "tilt_deg": TILT_DEG, "grasps": {}}
-    for name, offset in grasps.items():
-        kin = with_tool(base, ToolFrame(ToolName.CUP_RIM, offset))
+    for name, frame in grasps.items():
+        kin = with_tool(base, frame)
         planner = GradientPlanner(kin, PlannerParams())
         rng = np.random.default_rng(seed)
         per_face = []

@@ -636,6 +636,21 @@ class DrinkConfig(Strict):
         "frame) within this, m; narrower or wider, the cup is let go and taken again. 4 mm fits the "
         "sim's rigid straight cup; widen it for a tapered or soft cup.",
     )
+    hand_turned: bool = Field(
+        False,
+        description="Hold the cup with the hand turned half a turn about its approach axis, taking it "
+        "coming in 90 degrees further round (near the face's heading). On the Panda the tilt then runs "
+        "on the wrist and joint 7 stays inside its range through 70 degrees; with the driver's CUP_RIM "
+        "grasp (false) joint 7 meets its limit at 45-50 degrees and the shoulder swings to hold the "
+        "rim. Off by default: in the sim's table layout the turned hand sweeps the bottle.",
+    )
+    ready_posture: tuple[float, ...] = Field(
+        (-0.40, -0.58, 0.07, -2.87, 2.17, 2.11, -1.66),
+        description="Joint angles, rad, the arm's null space leans to on its way to the drink's ready "
+        "pose when hand_turned: it picks the wrist posture that the grasp, the carry and the tilt all "
+        "stay in (from home the arm otherwise takes one whose joint 6 meets its limit at the face). "
+        "One angle per joint of the arm.",
+    )
 
 
 class GiveConfig(Strict):

@@ -42,3 +42,13 @@ async def test_runs_are_seeded_one_after_another_and_a_failed_run_does_not_stop_
     assert summary["median_duration_s"] == 121.0, "over the runs that succeeded"
     assert not demo.succeeded(summary)
     assert config.driver.seed == 20, "the caller's config is not changed"
+
+
+def test_an_object_the_arm_moved_more_than_a_centimetre_is_reported_knocked() -> None:
+    import numpy as np
+
+    before = {"bottle#0": np.array([0.20, -0.57, 0.08]), "apple#1": np.array([0.02, -0.43, 0.04])}
+    after = {"bottle#0": np.array([0.31, -0.62, 0.03]), "apple#1": np.array([0.024, -0.43, 0.04])}
+    knocked = demo._knocked(before, after)
+    assert list(knocked) == ["bottle"] and knocked["bottle"] == pytest.approx(131.2, abs=0.5)
+    assert demo._knocked(before, before) == {}

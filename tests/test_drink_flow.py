@@ -21,7 +21,7 @@ from feedd.drivers.protocol import Driver, GripperState, GripResult, ToolName
 from feedd.events import EventBus, EventKind
 from feedd.flows import drink
 from feedd.flows.drink import DrinkFlow, DrinkState
-from feedd.motion.tools import with_tool
+from feedd.motion.tools import turned_half, with_tool
 from feedd.runtime.context import FlowContext
 from feedd.runtime.machine import Core
 from feedd.runtime.runtime import Runtime
@@ -52,9 +52,11 @@ class CupArm(FakeArm):
         # Widths the next grasps close to (m): a cup caught off its axis reads narrower than its 76 mm
         self.askew_widths: list[float] = []
         self.grasps = 0
+        self.rim_frame = tool_frames()[ToolName.CUP_RIM]
 
     def rim(self) -> np.ndarray:
-        kin = with_tool(self.kinematics, tool_frames()[ToolName.CUP_RIM])
+        # the rim pivot as the flow holds the cup (drink.hand_turned: the driver's frame turned)
+        kin = with_tool(self.kinematics, self.rim_frame)
         return kin.tool_pose(self.q)[:3, 3]
 
     async def grasp(self, width: float = 0.0, force: float = 20.0) -> GripperState:
@@ -120,9 +122,11 @@ def _driver(config: Any) -> tuple[Driver, CupArm]:
 async def drinking(
     request: pytest.FixtureRequest,
 ) -> AsyncIterator[tuple[Runtime, CupArm, FakeSensing, list[Any]]]:
-    meal = getattr(request, "param", {"autonomy": "step"})
+    meal = dict(getattr(request, "param", {"autonomy": "step"}))
+    turned = bool(meal.pop("hand_turned", False))
     # A long watchdog: logic on a shared machine (the gradient planner steps are the CPU here).
     config = make_config(drink_tilt_step_deg=30.0, drink_tilt_max_deg=60.0, **meal)
+    config = config.model_copy(update={"drink": config.drink.model_copy(update={"hand_turned": turned})})
     driver, arm = _driver(config)
     bus = EventBus(driver.clock.now)
     events: list[Any] = []
@@ -132,7 +136,11 @@ async def drinking(
     flow = runtime.flows[0]
     assert isinstance(flow, DrinkFlow)
     # The cup's grasp, from the flow's own geometry (the fake has no cup to find).
-    heading = math.atan2(CUP_TOP[1], CUP_TOP[0]) + math.radians(drink.GRASP_HEADING_OFFSET_DEG)
+    offset = (
+        drink.TURNED_GRASP_HEADING_OFFSET_DEG if config.drink.hand_turned else drink.GRASP_HEADING_OFFSET_DEG
+    )
+    heading = math.atan2(CUP_TOP[1], CUP_TOP[0]) + math.radians(offset)
+    arm.rim_frame = flow.rim_frame
     radius, _ = flow._rim_from_axis()
     arm.cup_at_grasp = CUP_TOP + radius * np.array([math.cos(heading), math.sin(heading), 0.0])
     await runtime.start()
@@ -426,3 +434,37 @@ async def test_an_estop_in_every_sub_task_holds_the_cup_still_and_a_cancel_then_
             assert (await _submit(runtime, CommandKind.CANCEL)).state_after == S.RETURNING.value
             await _until(runtime, Core.IDLE)
             assert not arm.cup_held and not arm.cup_dropped_in_air
+
+
+@pytest.mark.parametrize("drinking", [{"autonomy": "bite", "hand_turned": True}], indirect=True)
+async def test_the_turned_hand_tilts_on_the_wrist_with_the_shoulder_and_elbow_still(
+    drinking: tuple[Runtime, CupArm, FakeSensing, list[Any]],
+) -> None:
+    runtime, arm, _sensing, _events = drinking
+    assert (await _submit(runtime, CommandKind.DRINK)).accepted
+    await _until(runtime, S.AT_LIPS)
+    assert arm.cup_held
+    at_lips = arm.q.copy()
+    for step in (1, 2):
+        assert (await _submit(runtime, CommandKind.GO)).accepted
+        await _until(runtime, S.AT_LIPS)
+        assert runtime.status()["drink"]["tilt_deg"] == pytest.approx(30.0 * step, abs=2.5)
+    # the side grasp reaches 60 degrees here only by swinging joints 1-4 (bench/bench_tilt_reach.py)
+    swing = np.abs(arm.q - at_lips)
+    assert float(swing[:4].max()) < 0.5, swing
+    assert (await _submit(runtime, CommandKind.CANCEL)).accepted
+    await _until(runtime, Core.IDLE)
+    assert not arm.cup_held and not arm.cup_dropped_in_air
+
+
+def test_the_turned_rim_frame_is_the_same_cup_half_a_turn_about_the_grasp_axis() -> None:
+    frames = tool_frames()
+    rim, grasp = frames[ToolName.CUP_RIM], frames[ToolName.GRASP]
+    turned = turned_half(rim, grasp)
+    assert np.allclose(turned_half(turned, grasp).offset, rim.offset), "two half turns are none"
+
+    def from_grasp(frame: Any) -> np.ndarray:  # the grasp point in the rim frame: the cup's radius, height
+        return frame.offset[:3, :3].T @ (frame.offset[:3, 3] - grasp.offset[:3, 3])
+
+    assert np.allclose(from_grasp(turned), from_grasp(rim)), "the same cup, held the same way round it"
+    assert float(turned.offset[:3, 2] @ rim.offset[:3, 2]) == pytest.approx(-1.0), "its axis the other way"

@@ -23,6 +23,8 @@ import statistics
 import time
 from typing import Any
 
+import numpy as np
+
 from feedd.commands import Command, CommandKind, CommandSource
 from feedd.config import Config
 from feedd.events import EventKind
@@ -31,6 +33,7 @@ SIM_TIMEOUT_PER_RUN_S = 400.0
 HOLD_AT_LIPS_S = 2.5  # the person drinks this long once the drink comes, then says less
 WALL_TIMEOUT_S = 1800.0
 MAX_SPILL_ML = 5.0  # a drink that spills more than a teaspoon did not succeed
+KNOCKED_MM = 10.0  # an object that moved more than this during a drink was hit by the arm or the cup
 FEEL_S = 1.5  # s after a tilt step before the person decides on the next
 
 
@@ -44,12 +47,28 @@ def _cup_truth(daemon: Any) -> Any | None:
     return getattr(snapshot(), "cup", None) if callable(snapshot) else None
 
 
+def _object_centres(daemon: Any) -> dict[str, Any]:
+    """The table's objects where they really are (sim truth; none on a robot without it)."""
+    snapshot = getattr(daemon.driver.truth, "snapshot", None)
+    objects = getattr(snapshot(), "objects", ()) if callable(snapshot) else ()
+    return {f"{o.name}#{i}": o.centre.copy() for i, o in enumerate(objects)}
+
+
+def _knocked(before: dict[str, Any], after: dict[str, Any]) -> dict[str, float]:
+    """mm each object moved that moved more than KNOCKED_MM (the hand hit it)."""
+    moved = {
+        k.split("#")[0]: 1000.0 * float(np.linalg.norm(after[k] - v)) for k, v in before.items() if k in after
+    }
+    return {k: round(mm, 1) for k, mm in moved.items() if mm > KNOCKED_MM}
+
+
 async def _one_drink(daemon: Any, sub: Any, run_index: int) -> dict[str, Any]:
     from feedd.flows import State
 
     controller = daemon.controller
     clock = daemon.driver.clock
     start = clock.now()
+    objects_before = _object_centres(daemon)
     deadline = start + SIM_TIMEOUT_PER_RUN_S
     sips: list[dict[str, Any]] = []
     faults: list[dict[str, Any]] = []
@@ -123,18 +142,21 @@ async def _one_drink(daemon: Any, sub: Any, run_index: int) -> dict[str, Any]:
     # cup let go askew or shaken on the way counts too, not only what ran over the rim in a sip.
     in_sips = sum(float(s.get("spilled_ml", 0.0)) for s in sips)
     spilled_ml = round(max(in_sips, truth.ml_spilled) if truth is not None else in_sips, 1)
+    knocked = _knocked(objects_before, _object_centres(daemon))
     return {
         "sips": len(sips),
         "ml": drunk_ml,
         "spilled_ml": spilled_ml,
         "duration_s": round(clock.now() - start, 1),
         # a drink succeeded when the person drank (some ml reached the mouth), no more than a teaspoon
-        # went down the chin or on the table, and the cup is back
+        # went down the chin or on the table, the cup is back, and nothing else on the table was hit
         "ok": stopped is None
         and drunk_ml > 0.0
         and spilled_ml <= MAX_SPILL_ML
         and truth is not None
-        and truth.on_table,
+        and truth.on_table
+        and not knocked,
+        "knocked_mm": knocked,
         "cup_on_table": None if truth is None else bool(truth.on_table),
         "tilt_deg": [s.get("tilt_deg") for s in sips],
         "faults": [f.get("code") for f in faults],

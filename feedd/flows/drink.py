@@ -50,7 +50,7 @@ from typing import Any, ClassVar, Protocol
 import numpy as np
 
 from feedd.commands import Command, CommandKind, CommandResult
-from feedd.drivers.protocol import FloatArray, GripResult, KinematicModel, ToolName
+from feedd.drivers.protocol import FloatArray, GripResult, KinematicModel, ToolFrame, ToolName
 from feedd.errors import BadInput, SafetyFault
 from feedd.events import EventKind
 from feedd.flows import tools
@@ -66,7 +66,7 @@ from feedd.motion.drink import (
 )
 from feedd.motion.motion import GoalProvider, MotionResult, fixed_goal
 from feedd.motion.rotations import matrix_to_quat
-from feedd.motion.tools import with_tool
+from feedd.motion.tools import turned_half, with_tool
 from feedd.runtime.context import Flow, FlowContext, FlowResult, Outcome, Step
 from feedd.runtime.machine import Core, StateSpec, Transition, transition
 from feedd.vision.cup import CupSighting, find_cup
@@ -98,6 +98,13 @@ READY_DISTANCE_M = 0.30  # from the taught delivery point: farther than the stan
 # reaches the bowl of peas; turned 30 degrees clockwise every link clears the bowls by 4 mm or more
 # (checked with PyBullet's closest points along the planned path).
 GRASP_HEADING_OFFSET_DEG = -30.0
+# Turned half a turn (drink.hand_turned), the hand takes the cup coming in 90 degrees further round,
+# near the heading it has at the face: the carry to the face then turns joint 7 little, and the tilt
+# at the lips keeps it inside its range (side grasp: none of 57 postures tilts 70 degrees clear,
+# bench/bench_tilt_reach.py; turned: 18 of 69). From 60 degrees or less joint 7 left its range on the
+# way to the transit (the path rehearsed on the model from the spoon holder). In the sim's table
+# layout this hand sweeps the bottle (knocked 12 cm on seed 33), which is why hand_turned is off.
+TURNED_GRASP_HEADING_OFFSET_DEG = 90.0
 SETTLE_AFTER_SIP_S = 1.0  # what is still running over the rim when the cup is upright again
 TILT_EPS_DEG = 0.5
 # s: a later tilt step of a sip needs the mouth seen this recently (the first needs a fresh one; see
@@ -414,13 +421,23 @@ class DrinkFlow(Flow):
         return np.asarray(frame.offset, dtype=float)
 
     @property
+    def rim_frame(self) -> ToolFrame:
+        """The rim pivot in the hand as this flow grasps: the driver's CUP_RIM frame, or that frame with
+        the hand turned half a turn about its approach axis (``drink.hand_turned``)."""
+        rim = self.ctx.driver_info.tools.get(ToolName.CUP_RIM)
+        grasp = self.ctx.driver_info.tools.get(ToolName.GRASP)
+        if rim is None or grasp is None:
+            raise SafetyFault("this robot has no cup_rim and grasp tool points: it cannot hold a cup")
+        return turned_half(rim, grasp) if self.ctx.config.drink.hand_turned else rim
+
+    @property
     def rim_kin(self) -> KinematicModel:
-        return with_tool(self.ctx.kin, self.ctx.driver_info.tools[ToolName.CUP_RIM])
+        return with_tool(self.ctx.kin, self.rim_frame)
 
     def _rim_from_axis(self) -> tuple[float, float]:
         """(cup radius, rim height over the grasp point), from the rim and grasp tool frames: the grasp
         point is on the cup's axis, the rim pivot on the rim, both in the hand."""
-        rim, grasp = self._frame(ToolName.CUP_RIM), self._frame(ToolName.GRASP)
+        rim, grasp = np.asarray(self.rim_frame.offset, dtype=float), self._frame(ToolName.GRASP)
         v = rim[:3, :3].T @ (rim[:3, 3] - grasp[:3, 3])
         return float(v[0]), float(v[2])
 
@@ -443,11 +460,11 @@ class DrinkFlow(Flow):
         return self.run
 
     async def _rim_move(self, name: str, goal: GoalProvider, **kwargs: Any) -> MotionResult | None:
-        step = await self.ctx.move(self.ctx.motion(name, goal, tool=ToolName.CUP_RIM, **kwargs))
+        step = await self.ctx.move(self.ctx.motion(name, goal, frame=self.rim_frame, **kwargs))
         return step.result
 
     async def _rim_checked(self, name: str, goal: GoalProvider, **kwargs: Any) -> None:
-        await self.ctx.go_checked(name, goal, tool=ToolName.CUP_RIM, **kwargs)
+        await self.ctx.go_checked(name, goal, frame=self.rim_frame, **kwargs)
 
     async def _carry_line(
         self, name: str, goal_position: FloatArray, quaternion: FloatArray
@@ -537,9 +554,10 @@ class DrinkFlow(Flow):
     def _aim(self, run: DrinkRun, sighting: CupSighting) -> None:
         """Take the cup where ``sighting`` saw it: the grasp heading from the base through its axis."""
         run.cup = sighting
-        heading = math.atan2(sighting.axis_top[1], sighting.axis_top[0]) + math.radians(
-            GRASP_HEADING_OFFSET_DEG
+        offset = (
+            TURNED_GRASP_HEADING_OFFSET_DEG if self.ctx.config.drink.hand_turned else GRASP_HEADING_OFFSET_DEG
         )
+        heading = math.atan2(sighting.axis_top[1], sighting.axis_top[0]) + math.radians(offset)
         run.approach = np.array([math.cos(heading), math.sin(heading), 0.0])
         self.ctx.publish(
             EventKind.PERCEPTION,
@@ -554,12 +572,17 @@ class DrinkFlow(Flow):
         await tools.put_spoon_away(self.ctx)
         await self.ctx.next("spoon_away", S.GRASPING)
 
+    def _ready_posture(self) -> FloatArray | None:
+        """The null-space lean on the way to the ready pose (None: home's, as every other motion)."""
+        drink = self.ctx.config.drink
+        return np.array(drink.ready_posture, dtype=float) if drink.hand_turned else None
+
     def _ready_pose(self) -> tuple[FloatArray, FloatArray]:
         return standoff_pose(self.ctx.fallback_mouth(), READY_FACE_NORMAL, READY_DISTANCE_M)
 
     def _grasp_rim(self, run: DrinkRun) -> tuple[FloatArray, FloatArray]:
-        """Where the rim pivot is when the fingers are round the cup: the rim point on the line from the
-        base through the cup's axis (the far side from the palm)."""
+        """Where the rim pivot is when the fingers are round the cup: the rim point on the grasp heading
+        through the cup's axis (the far side from the palm)."""
         if run.cup is None or run.approach is None:
             raise SafetyFault("no cup was seen")
         radius, _ = self._rim_from_axis()
@@ -578,7 +601,7 @@ class DrinkFlow(Flow):
             # holder: home first)
             await self._back_out_of_cup(run)
             await ctx.go_checked("home", ctx.home_goal())
-        await self._rim_checked("ready", fixed_goal(*self._ready_pose()))
+        await self._rim_checked("ready", fixed_goal(*self._ready_pose()), posture=self._ready_posture())
         await self._carry_checked("to_transit", TRANSIT, self._grasp_rim(run)[1])
         radius, _ = self._rim_from_axis()
         for attempt in range(1, GRASP_ATTEMPTS + 1):
@@ -721,7 +744,7 @@ class DrinkFlow(Flow):
                 return
             pivot = self._rim_pose()[:3, 3]
             goal = TiltGoal(pivot, self._upright(), self.tilt_deg, target, ctx.config.drink.tilt_speed_dps)
-            step = await ctx.move(ctx.motion("tilt", goal, tool=ToolName.CUP_RIM))
+            step = await ctx.move(ctx.motion("tilt", goal, frame=self.rim_frame))
         self.tilt_deg = tilt_of(self._rim_pose()[:3, :3])
         sip.tilts += 1
         sip.max_tilt = max(sip.max_tilt, self.tilt_deg)
@@ -819,7 +842,7 @@ class DrinkFlow(Flow):
             if float(np.linalg.norm(self._rim_pose()[:3, 3] - TRANSIT)) > 0.02:
                 heading = upright_toward(horizontal_normal(self._rim_pose()[:3, 0]))
                 await self._carry_checked("to_transit", TRANSIT, heading)
-            await self._rim_checked("ready", fixed_goal(*self._ready_pose()))
+            await self._rim_checked("ready", fixed_goal(*self._ready_pose()), posture=self._ready_posture())
         step = await ctx.move(ctx.motion("home", ctx.home_goal()))
         if step.result is not MotionResult.REACHED:
             raise SafetyFault(f"could not get back home: {step.result}")

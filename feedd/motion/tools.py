@@ -51,3 +51,13 @@ def with_tool(kin: KinematicModel, frame: ToolFrame | None) -> KinematicModel:
     if frame is None or np.allclose(frame.offset, np.eye(4)):
         return kin
     return OffsetTool(kin, frame.offset)
+
+
+def turned_half(frame: ToolFrame, grasp: ToolFrame) -> ToolFrame:
+    """``frame`` for the same object held with the hand turned half a turn about its approach axis
+    (``grasp``'s z, through the grasp point): a parallel gripper holds a round cup either way, and the
+    turn moves the wrist's last joint by half a turn."""
+    half_turn = np.diag([-1.0, -1.0, 1.0, 1.0])
+    g = np.asarray(grasp.offset, dtype=float)
+    turned: FloatArray = g @ half_turn @ np.linalg.inv(g) @ np.asarray(frame.offset, dtype=float)
+    return ToolFrame(frame.name, turned)

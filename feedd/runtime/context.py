@@ -25,6 +25,7 @@ from feedd.drivers.protocol import (
     GripperState,
     GroundTruth,
     KinematicModel,
+    ToolFrame,
     ToolName,
 )
 from feedd.errors import SafetyFault
@@ -222,12 +223,16 @@ class FlowContext:
         lost_grace: float = 1.0,
         posture: FloatArray | None = None,
         tool: ToolName | None = None,
+        frame: ToolFrame | None = None,
     ) -> Motion:
-        """A motion of the tool point (the spoon frame), or of ``tool``'s point: the goal is that
-        point's pose, and the workspace box holds that point."""
+        """A motion of the tool point (the spoon frame), or of ``tool``'s point, or of ``frame``'s (a
+        tool frame the flow composed, such as a turned grasp's): the goal is that point's pose, and the
+        workspace box holds that point."""
         cfg = self.config
         kin = self.kin
-        if tool is not None and tool is not ToolName.SPOON:
+        if frame is not None:
+            kin = with_tool(self.kin, frame)
+        elif tool is not None and tool is not ToolName.SPOON:
             frame = self.driver_info.tools.get(tool)
             if frame is None:
                 raise SafetyFault(f"{name}: the driver has no {tool.value} tool point")

@@ -61,7 +61,11 @@ def report(options: EvalOptions, plan_: list[RunKwargs], results: list[RunResult
                 fmt(float(r["ml"]), 1),
                 fmt(float(r["spilled_ml"]), 1),
                 fmt(float(r["duration_s"]), 1),
-                str(r.get("stopped") or r.get("refused") or ""),
+                str(
+                    r.get("stopped")
+                    or r.get("refused")
+                    or (f"knocked {r['knocked_mm']} mm" if r.get("knocked_mm") else "")
+                ),
             )
             for k, r in zip(plan_, results, strict=True)
         ),
