@@ -308,6 +308,13 @@ async def test_drink_give_and_the_object_table_render_and_send(tmp_path: Path) -
             assert "red jar" in row and "handed over" in row and "speech (command 5)" in row
             assert "12.0 ml" in await tab.text_content("#results-body tr.sip-row")
             await tab.screenshot(path=str(JOBS_SHOT), full_page=True)
+
+            # A fault mid-drink: the banner gives the reason as a sentence, then what to do.
+            controller.flow_status = {**controller.flow_status, "fault": "away_from_face: stalled"}
+            controller.set_state(State.FAULT, "test")
+            await tab.wait_for_function(  # the state event shows the banner, the status then its reason
+                "document.getElementById('banner-text').textContent.startsWith('away_from_face: stalled. ')"
+            )
             assert not errors, errors
             await browser.close()
     finally:

@@ -425,6 +425,7 @@ async def test_an_estop_in_every_sub_task_holds_the_cup_still_and_a_cancel_then_
         assert (await _submit(runtime, CommandKind.RESET)).accepted
         # After the reset the cup (if held) goes back on cancel; cancel from a drink state does the same.
         if arm.cup_held:
+            assert "cancel to put the cup back" in runtime.status()["waiting_for"], target
             assert (await _submit(runtime, CommandKind.CANCEL)).state_after == S.RETURNING.value
         await _until(runtime, Core.IDLE)
         assert not arm.cup_held and not arm.cup_dropped_in_air, f"{target}: back on its stand"

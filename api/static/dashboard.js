@@ -414,13 +414,16 @@
     if (status && status.state === "estopped") {
       banner.hidden = false;
       $("banner-title").textContent = "EMERGENCY STOP: the arm is stopped";
+      // What comes after the reset depends on the job (the spoon home on go, a held cup back on cancel):
+      // "It waits for" says it then.
       $("banner-text").textContent = "Check the person and the arm, then press Reset. " +
-        "After a reset, Go first brings the spoon back home.";
+        "The robot then says what it waits for.";
     } else if (status && status.state === "fault") {
       banner.hidden = false;
       banner.classList.add("fault");
       $("banner-title").textContent = "Stopped by a fault";
-      $("banner-text").textContent = (status.fault || "The robot stopped itself.") +
+      const fault = String(status.fault || "The robot stopped itself.");
+      $("banner-text").textContent = fault + (/[.!?]$/.test(fault) ? "" : ".") +
         " Check the person and the arm, then press Reset.";
     } else {
       banner.hidden = true;

@@ -381,6 +381,8 @@ class DrinkFlow(Flow):
             )
 
     def waiting_for(self, state: StrEnum) -> str | None:
+        if state is Core.IDLE and self._holding_cup():  # after a fault and a reset, or an e-stop
+            return "cancel to put the cup back on the table (it is still in the hand)"
         if state is not S.AT_LIPS:
             return None
         s = self.ctx.settings
