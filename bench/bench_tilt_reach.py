@@ -5,7 +5,7 @@ Usage:
 
 The drink's tilt turns the cup about the rim at the lips (feedd.motion.drink.TiltGoal). For each of a
 few faces (the sim person's nominal mouth and face normal, moved and turned), the lips pose is solved
-from random starting postures with the gradient planner (each solution one arm posture), and from each
+from random starting postures (sim.ik.solve_pose) (each solution one arm posture), and from each
 posture the whole tilt is run on the kinematic model, nothing else: no sim, no robot. A posture
 tilts "clear" when the tilt reaches its end and joints 1-4 (shoulder and elbow, what swings at the
 face) each move less than 0.5 rad. Two grasps of the same cup: the sim's side grasp (``CUP_RIM``), and
@@ -29,8 +29,9 @@ from feedd.drivers.protocol import FloatArray, ToolName
 from feedd.motion.drink import TiltGoal, lips_pose
 from feedd.motion.motion import Motion, MotionResult
 from feedd.motion.panda_model import PandaKinematics
-from feedd.motion.planner import GradientPlanner, PlannerParams
+from feedd.motion.rotations import pose_from_rotation, quat_to_matrix
 from feedd.motion.tools import turned_half, with_tool
+from sim.ik import UnreachablePose, solve_pose
 from sim.tools import tool_frames
 
 TILT_DEG = 70.0
@@ -46,16 +47,12 @@ FACES = [  # (mouth offset m, face yaw offset degrees)
 ]
 
 
-def _solve(
-    planner: GradientPlanner, q0: FloatArray, position: FloatArray, quat: FloatArray
-) -> FloatArray | None:
-    q = q0.copy()
-    for _ in range(400):
-        step = planner.step(q, position, quat, translation_step=0.02, rotation_step=0.1, dt=TICK_S)
-        q = step.q_next
-        if step.position_error < 1e-3 and step.rotation_error < 1e-2:
-            return q
-    return None
+def _solve(kin: Any, q0: FloatArray, position: FloatArray, quat: FloatArray) -> FloatArray | None:
+    target = pose_from_rotation(position, quat_to_matrix(quat))
+    try:
+        return solve_pose(kin, target, q0)
+    except UnreachablePose:
+        return None
 
 
 def _tilt(
@@ -86,7 +83,6 @@ def measure(trials: int, seed: int) -> dict[str, Any]:
     out: dict[str, Any] = {"trials": trials, "seed": seed, "tilt_deg": TILT_DEG, "grasps": {}}
     for name, frame in grasps.items():
         kin = with_tool(base, frame)
-        planner = GradientPlanner(kin, PlannerParams())
         rng = np.random.default_rng(seed)
         per_face = []
         for offset_m, yaw_deg in FACES:
@@ -96,7 +92,7 @@ def measure(trials: int, seed: int) -> dict[str, Any]:
             found = clear = 0
             best: dict[str, Any] | None = None
             for _ in range(trials):
-                q = _solve(planner, lower + (upper - lower) * rng.uniform(0.05, 0.95, 7), position, quat)
+                q = _solve(kin, lower + (upper - lower) * rng.uniform(0.05, 0.95, 7), position, quat)
                 if q is None:
                     continue
                 found += 1

@@ -100,8 +100,8 @@ READY_DISTANCE_M = 0.30  # from the taught delivery point: farther than the stan
 GRASP_HEADING_OFFSET_DEG = -30.0
 # Turned half a turn (drink.hand_turned), the hand takes the cup coming in 90 degrees further round,
 # near the heading it has at the face: the carry to the face then turns joint 7 little, and the tilt
-# at the lips keeps it inside its range (side grasp: none of 57 postures tilts 70 degrees clear,
-# bench/bench_tilt_reach.py; turned: 18 of 69). From 60 degrees or less joint 7 left its range on the
+# at the lips keeps it inside its range (side grasp: none of 58 postures tilts 70 degrees clear,
+# bench/bench_tilt_reach.py; turned: 17 of 68). From 60 degrees or less joint 7 left its range on the
 # way to the transit (the path rehearsed on the model from the spoon holder). In the sim's table
 # layout this hand sweeps the bottle (knocked 12 cm on seed 33), which is why hand_turned is off.
 TURNED_GRASP_HEADING_OFFSET_DEG = 90.0
