@@ -91,11 +91,15 @@ async def wait_event(ws: Any, frames: list[dict[str, Any]], kind: str) -> dict[s
     """Read frames into ``frames`` until an event of ``kind`` arrives."""
     deadline = time.monotonic() + BITE_WAIT_S
     while time.monotonic() < deadline:
-        frame = json.loads(await asyncio.wait_for(ws.recv(), max(0.1, deadline - time.monotonic())))
+        try:
+            frame = json.loads(await asyncio.wait_for(ws.recv(), max(0.1, deadline - time.monotonic())))
+        except TimeoutError:
+            break
         frames.append(frame)
         if frame["type"] == "event" and frame["kind"] == kind:
             return dict(frame["data"])
-    raise AssertionError(f"no {kind} event in time")
+    states = [f["data"]["state"] for f in frames if f["type"] == "event" and f["kind"] == "state"]
+    raise AssertionError(f"no {kind} event in time; states seen {states[-8:]}")
 
 
 async def wait_state(
@@ -210,11 +214,15 @@ async def test_a_spoken_wav_over_http_is_recognised_into_a_command(live: Live, t
 
 
 async def flood_telemetry(live: Live, count: int = 4000, size: int = 2000) -> None:
-    """Telemetry beyond what the socket buffers of a stalled client can hold (8 MB)."""
+    """Telemetry beyond what the socket buffers of a stalled client can hold (8 MB).
+
+    The flood yields after every event, as the daemon's own publishers do between ticks: in bursts
+    of 50 this test's loop (server, both clients and the control loop in one) starved the control
+    loop past the driver's 0.25 s watchdog on CI's loaded machine, a fault of the test, not the
+    daemon."""
     for index in range(count):
         live.daemon.bus.publish(EventKind.MOTION, motion="load_test", index=index, padding="x" * size)
-        if index % 50 == 0:
-            await asyncio.sleep(0)
+        await asyncio.sleep(0)
 
 
 async def test_a_real_bite_over_the_websocket_while_a_client_stalls(live: Live) -> None:
@@ -232,7 +240,7 @@ async def test_a_real_bite_over_the_websocket_while_a_client_stalls(live: Live) 
             await flood_telemetry(live)
 
             r = await http.post("/api/v1/commands/start_meal", json={"args": {"food": "rice"}})
-            assert r.status_code == 200, r.text
+            assert r.status_code == 200, [e.data for e in live.published if e.kind is EventKind.FAULT]
             assert await wait_state(ws, frames, {"calibrating"}) == "calibrating"
             # the arm really moves now: settings are locked
             locked = await http.patch("/api/v1/settings", json={"max_rescoops": 2})
