@@ -239,6 +239,17 @@ async def test_drink_give_and_the_object_table_render_and_send(tmp_path: Path) -
             }
             controller.set_state(State.IDLE, "test")  # a state event: the page asks for the status
             await tab.wait_for_selector("#btn-less", state="hidden")
+            # A fault with the cup still in the hand: the drink has not ended, so no "last drink".
+            stopped = {"sub_task": None, "under_way": True, "holding_cup": True, "can_tilt_back": False}
+            controller.flow_status = {
+                **controller.flow_status,
+                "drink": {**controller.flow_status["drink"], **stopped},
+            }
+            controller.set_state(State.FAULT, "test")
+            await tab.wait_for_function(
+                "document.getElementById('drink-step').textContent === 'Stopped with the cup in the hand'"
+            )
+            assert await tab.is_visible("#drink-box")
 
             # The give flow now: waiting for "open", with two objects on the table.
             controller.flow_status = {

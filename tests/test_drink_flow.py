@@ -424,9 +424,13 @@ async def test_an_estop_in_every_sub_task_holds_the_cup_still_and_a_cancel_then_
         assert arm.cup_held == held and not arm.cup_dropped_in_air, f"{target}: the cup stays as it was"
         assert (await _submit(runtime, CommandKind.RESET)).accepted
         # After the reset the cup (if held) goes back on cancel; cancel from a drink state does the same.
+        drink = runtime.status()["drink"]
+        assert drink["under_way"] and drink["holding_cup"] == arm.cup_held, target  # not a "last drink"
         if arm.cup_held:
             assert "cancel to put the cup back" in runtime.status()["waiting_for"], target
             assert (await _submit(runtime, CommandKind.CANCEL)).state_after == S.RETURNING.value
+            await _until(runtime, Core.IDLE)
+            assert not runtime.status()["drink"]["under_way"], f"{target}: the drink ended with the return"
         await _until(runtime, Core.IDLE)
         assert not arm.cup_held and not arm.cup_dropped_in_air, f"{target}: back on its stand"
         if target is S.GRASPING:

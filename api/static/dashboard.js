@@ -216,7 +216,9 @@
     // A flow publishes its dict whether it runs or not: it is shown while it runs, or has a result.
     const drink = status.drink;
     const drinking = Boolean(drink && drink.sub_task);
-    const showDrink = Boolean(drink && (drinking || (drink.sips || []).length));
+    // Stopped before its end (a fault, an e-stop): the run is open, and the cup may be in the hand.
+    const stopped = Boolean(drink && !drinking && drink.under_way);
+    const showDrink = Boolean(drink && (drinking || stopped || (drink.sips || []).length));
     const give = status.give;
     const showGive = Boolean(give && give.stage);
     const giving = showGive && !give.result; // a finished give keeps its stage and says its result
@@ -224,7 +226,9 @@
     $("flow-line").textContent = flow && flow !== "feed" ? `Running now: ${spaced(flow)}` : "";
     $("drink-box").hidden = !showDrink;
     if (showDrink) {
-      $("drink-step").textContent = drinking ? stepWords(drink.sub_task) : "last drink";
+      $("drink-step").textContent = drinking ? stepWords(drink.sub_task)
+        : stopped ? (drink.holding_cup ? "Stopped with the cup in the hand" : "Stopped before the end")
+        : "last drink";
       $("btn-less").hidden = !(drinking && drink.can_tilt_back); // Go tilts on; this tilts back
       const max = Number(drink.tilt_max_deg) || 0;
       const tilt = Number(drink.tilt_deg) || 0;

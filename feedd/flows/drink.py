@@ -407,6 +407,9 @@ class DrinkFlow(Flow):
                 "tilt_max_deg": self.ctx.settings.drink_tilt_max_deg,
                 # "less" tilts back only at the lips: not while tilting, moving away or returning
                 "can_tilt_back": self.ctx.state is S.AT_LIPS and self.tilt_deg > TILT_EPS_DEG,
+                # a drink that stopped before its end (a fault, an e-stop): not a "last drink" yet
+                "under_way": self.run is not None,
+                "holding_cup": self._holding_cup(),
                 "sips": [] if run is None else list(run.sips),
                 "cup": None
                 if cup is None
