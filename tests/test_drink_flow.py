@@ -431,6 +431,7 @@ async def test_an_estop_in_every_sub_task_holds_the_cup_still_and_a_cancel_then_
             assert (await _submit(runtime, CommandKind.CANCEL)).state_after == S.RETURNING.value
             await _until(runtime, Core.IDLE)
             assert not runtime.status()["drink"]["under_way"], f"{target}: the drink ended with the return"
+            assert runtime.status()["waiting_for"], f"{target}: at rest the robot says what it waits for"
         await _until(runtime, Core.IDLE)
         assert not arm.cup_held and not arm.cup_dropped_in_air, f"{target}: back on its stand"
         if target is S.GRASPING:

@@ -223,7 +223,9 @@
     const showGive = Boolean(give && give.stage);
     const giving = showGive && !give.result; // a finished give keeps its stage and says its result
     const flow = status.flow || (drinking ? "drink" : giving ? "give" : null);
-    $("flow-line").textContent = flow && flow !== "feed" ? `Running now: ${spaced(flow)}` : "";
+    // At rest nothing runs, whichever flow ran last.
+    const resting = status.state === "idle";
+    $("flow-line").textContent = flow && flow !== "feed" && !resting ? `Running now: ${spaced(flow)}` : "";
     $("drink-box").hidden = !showDrink;
     if (showDrink) {
       $("drink-step").textContent = drinking ? stepWords(drink.sub_task)

@@ -42,7 +42,7 @@ class StateSpec:
 
 
 CORE_STATES: tuple[StateSpec, ...] = (
-    StateSpec(Core.IDLE, "resting"),
+    StateSpec(Core.IDLE, "resting", waits_for="a command"),  # when no flow asks for more
     StateSpec(Core.AWAITING_GO, "waiting for go"),
     StateSpec(Core.PAUSED, "paused", waits_for="resume or cancel"),
     StateSpec(

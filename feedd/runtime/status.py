@@ -18,7 +18,14 @@ if TYPE_CHECKING:
 
 def waiting_for(rt: Runtime) -> str:
     state = rt.state
-    told = rt.supervisor.active.waiting_for(state)
+    active = rt.supervisor.active
+    told = active.waiting_for(state)
+    if told is None and state is Core.IDLE:
+        # At rest after a drink or a give, that flow has nothing to ask: another may (one still
+        # holding something first, then the feed flow's "start a meal"). Without this the dashboard
+        # said "Nothing: it is working" to a robot at rest.
+        others = sorted((f for f in rt.flows if f is not active), key=lambda f: f.name == "feed")
+        told = next((t for f in others if (t := f.waiting_for(state)) is not None), None)
     if told is not None:
         return told
     pending = rt.supervisor.pending
