@@ -98,8 +98,11 @@ async def wait_event(ws: Any, frames: list[dict[str, Any]], kind: str) -> dict[s
         frames.append(frame)
         if frame["type"] == "event" and frame["kind"] == kind:
             return dict(frame["data"])
-    states = [f["data"]["state"] for f in frames if f["type"] == "event" and f["kind"] == "state"]
-    raise AssertionError(f"no {kind} event in time; states seen {states[-8:]}")
+    raise AssertionError(f"no {kind} event in time; states seen {_states_seen(frames)[-8:]}")
+
+
+def _states_seen(frames: list[dict[str, Any]]) -> list[str]:
+    return [f["data"]["state"] for f in frames if f["type"] == "event" and f["kind"] == "state"]
 
 
 async def wait_state(
@@ -119,9 +122,10 @@ async def wait_state(
                 raise AssertionError(f"the daemon faulted: {frame['data']}")
             if state in wanted and (meal_open is None or (frame["data"]["meal_id"] is not None) == meal_open):
                 return str(state)
-    states = [f["data"]["state"] for f in frames if f["type"] == "event" and f["kind"] == "state"]
     faults = [f["data"] for f in frames if f["type"] == "event" and f["kind"] == "fault"]
-    raise AssertionError(f"no state in {wanted} in time; states seen {states[-8:]}, faults {faults[-3:]}")
+    raise AssertionError(
+        f"no state in {wanted} in time; states seen {_states_seen(frames)[-8:]}, faults {faults[-3:]}"
+    )
 
 
 async def open_stalled_websocket(port: int) -> socket.socket:

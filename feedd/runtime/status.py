@@ -22,9 +22,9 @@ def waiting_for(rt: Runtime) -> str:
     told = active.waiting_for(state)
     if told is None and state is Core.IDLE:
         # At rest after a drink or a give, that flow has nothing to ask: another may (one still
-        # holding something first, then the feed flow's "start a meal"). Without this the dashboard
-        # said "Nothing: it is working" to a robot at rest.
-        others = sorted((f for f in rt.flows if f is not active), key=lambda f: f.name == "feed")
+        # holding something first, then the first flow, the one the runtime starts in: the feed
+        # flow's "start a meal"). Without this the dashboard said "Nothing: it is working" at rest.
+        others = sorted((f for f in rt.flows if f is not active), key=lambda f: f is rt.flows[0])
         told = next((t for f in others if (t := f.waiting_for(state)) is not None), None)
     if told is not None:
         return told
