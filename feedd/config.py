@@ -189,7 +189,7 @@ class MealSettings(Strict):
     )
     near_face_m: float = Field(
         0.25,
-        ge=0.05,
+        gt=0.05,  # the slowing band starts farther out than the 5 cm where the speed is speed_near
         le=0.5,
         description="Distance from the mouth inside which the spoon slows toward speed_near, m.",
     )
@@ -641,8 +641,20 @@ class DrinkConfig(Strict):
         description="Hold the cup with the hand turned half a turn about its approach axis, taking it "
         "coming in 90 degrees further round (near the face's heading). On the Panda the tilt then runs "
         "on the wrist and joint 7 stays inside its range through 70 degrees; with the driver's CUP_RIM "
-        "grasp (false) joint 7 meets its limit at 45-50 degrees and the shoulder swings to hold the "
-        "rim. Off by default: in the sim's table layout the turned hand sweeps the bottle.",
+        "grasp (false) and rim_azimuth_deg 0 joint 7 meets its limit at 45-50 degrees and the shoulder "
+        "swings to hold the rim (rim_azimuth_deg 45, the default, avoids it without turning the hand). "
+        "Off by default: in the sim's table layout the turned hand sweeps the bottle.",
+    )
+    rim_azimuth_deg: float = Field(
+        45.0,
+        ge=-90.0,
+        le=90.0,
+        description="Which point of the rim goes to the lips, degrees round the cup from the point "
+        "opposite the palm (the driver's CUP_RIM), counter-clockwise seen from above. The grasp is the "
+        "same; at the face the hand is turned this much to the side. On the Panda at 0 the tilt turns "
+        "joint 7 into its limit at 45-50 degrees; at 40-70 about half the arm's postures at the lips "
+        "tilt 70 degrees with the shoulder and elbow still (bench/bench_tilt_reach.py), none at 0. "
+        "With hand_turned, which was measured at 0, set this to 0.",
     )
     ready_posture: tuple[float, ...] = Field(
         (-0.40, -0.58, 0.07, -2.87, 2.17, 2.11, -1.66),

@@ -123,10 +123,10 @@ async def drinking(
     request: pytest.FixtureRequest,
 ) -> AsyncIterator[tuple[Runtime, CupArm, FakeSensing, list[Any]]]:
     meal = dict(getattr(request, "param", {"autonomy": "step"}))
-    turned = bool(meal.pop("hand_turned", False))
+    grasp = {key: meal.pop(key) for key in ("hand_turned", "rim_azimuth_deg") if key in meal}
     # A long watchdog: logic on a shared machine (the gradient planner steps are the CPU here).
     config = make_config(drink_tilt_step_deg=30.0, drink_tilt_max_deg=60.0, **meal)
-    config = config.model_copy(update={"drink": config.drink.model_copy(update={"hand_turned": turned})})
+    config = config.model_copy(update={"drink": config.drink.model_copy(update=grasp)})
     driver, arm = _driver(config)
     bus = EventBus(driver.clock.now)
     events: list[Any] = []
@@ -142,7 +142,9 @@ async def drinking(
     heading = math.atan2(CUP_TOP[1], CUP_TOP[0]) + math.radians(offset)
     arm.rim_frame = flow.rim_frame
     radius, _ = flow._rim_from_axis()
-    arm.cup_at_grasp = CUP_TOP + radius * np.array([math.cos(heading), math.sin(heading), 0.0])
+    approach = np.array([math.cos(heading), math.sin(heading), 0.0])
+    upright = drink.upright_toward(approach)
+    arm.cup_at_grasp, _ = flow.rim_pose_from_held(CUP_TOP + radius * approach, upright)
     await runtime.start()
     yield runtime, arm, sensing, events
     await runtime.stop()
@@ -442,11 +444,8 @@ async def test_an_estop_in_every_sub_task_holds_the_cup_still_and_a_cancel_then_
             assert not arm.cup_held and not arm.cup_dropped_in_air
 
 
-@pytest.mark.parametrize("drinking", [{"autonomy": "bite", "hand_turned": True}], indirect=True)
-async def test_the_turned_hand_tilts_on_the_wrist_with_the_shoulder_and_elbow_still(
-    drinking: tuple[Runtime, CupArm, FakeSensing, list[Any]],
-) -> None:
-    runtime, arm, _sensing, _events = drinking
+async def _tilt_swing(runtime: Runtime, arm: CupArm) -> np.ndarray:
+    """Drink to the lips in bite autonomy, tilt two 30-degree steps: how far each joint moved."""
     assert (await _submit(runtime, CommandKind.DRINK)).accepted
     await _until(runtime, S.AT_LIPS)
     assert arm.cup_held
@@ -455,8 +454,28 @@ async def test_the_turned_hand_tilts_on_the_wrist_with_the_shoulder_and_elbow_st
         assert (await _submit(runtime, CommandKind.GO)).accepted
         await _until(runtime, S.AT_LIPS)
         assert runtime.status()["drink"]["tilt_deg"] == pytest.approx(30.0 * step, abs=2.5)
-    # the side grasp reaches 60 degrees here only by swinging joints 1-4 (bench/bench_tilt_reach.py)
-    swing = np.abs(arm.q - at_lips)
+    return np.abs(arm.q - at_lips)
+
+
+@pytest.mark.parametrize(
+    "drinking",
+    [
+        # The default: the rim point 45 degrees round the cup. With the rim point opposite the palm
+        # (drink.rim_azimuth_deg = 0) the side grasp reaches 60 degrees here only by swinging joint 3 by
+        # 1.47 rad (checked by setting it to 0 here; at 30 this path is clear to 60 but stalls on the
+        # way to 70, at 60 the way to the ready pose stalls).
+        {"autonomy": "bite"},
+        # The hand turned half a turn about its approach axis (measured with the rim point at 0).
+        {"autonomy": "bite", "hand_turned": True, "rim_azimuth_deg": 0.0},
+    ],
+    ids=["rim_point_45", "turned_hand"],
+    indirect=True,
+)
+async def test_the_tilt_runs_on_the_wrist_with_the_shoulder_and_elbow_still(
+    drinking: tuple[Runtime, CupArm, FakeSensing, list[Any]],
+) -> None:
+    runtime, arm, _sensing, _events = drinking
+    swing = await _tilt_swing(runtime, arm)
     assert float(swing[:4].max()) < 0.5, swing
     assert (await _submit(runtime, CommandKind.CANCEL)).accepted
     await _until(runtime, Core.IDLE)
@@ -474,3 +493,32 @@ def test_the_turned_rim_frame_is_the_same_cup_half_a_turn_about_the_grasp_axis()
 
     assert np.allclose(from_grasp(turned), from_grasp(rim)), "the same cup, held the same way round it"
     assert float(turned.offset[:3, 2] @ rim.offset[:3, 2]) == pytest.approx(-1.0), "its axis the other way"
+
+
+@pytest.mark.parametrize("drinking", [{"autonomy": "bite"}], indirect=True)
+async def test_the_open_fingers_go_round_the_cup_slowly_and_on_the_line(
+    drinking: tuple[Runtime, CupArm, FakeSensing, list[Any]],
+) -> None:
+    runtime, arm, _sensing, _events = drinking
+    flow = runtime.flows[0]
+    made: dict[str, Any] = {}
+    original = flow.ctx.motion
+
+    def recording(name: str, goal: Any, **kwargs: Any) -> Any:
+        motion = original(name, goal, **kwargs)
+        made[name] = motion
+        return motion
+
+    flow.ctx.motion = recording  # type: ignore[method-assign]
+    assert (await _submit(runtime, CommandKind.DRINK)).accepted
+    await _until(runtime, S.AT_LIPS)
+    for name in ("to_cup", "round_cup"):
+        motion = made[name]
+        assert motion.tolerance == drink.ON_THE_LINE, name
+        assert motion.speed.far_speed <= drink.AT_CUP_SPEED_MPS, name
+        assert motion.goal.reach == drink.AT_CUP_SPACING_M, name
+    carry = made["to_transit"]
+    assert carry.tolerance.position > drink.ON_THE_LINE.position  # the carry keeps the planner's own
+    assert (await _submit(runtime, CommandKind.CANCEL)).accepted
+    await _until(runtime, Core.IDLE)
+    assert not arm.cup_held and not arm.cup_dropped_in_air

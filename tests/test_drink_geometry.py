@@ -124,3 +124,31 @@ def test_tilt_goal_keeps_the_pivot_and_turns_at_the_set_speed() -> None:
     assert tilt_of(quat_to_matrix(back(5.0)[1])) == pytest.approx(0.0, abs=1e-6)
     with pytest.raises(ConfigError):
         TiltGoal(pivot, upright, 0.0, 10.0, speed_dps=0.0)
+
+
+def test_a_rim_point_moved_round_the_cup_stays_on_its_rim_and_turns_counter_clockwise() -> None:
+    from feedd.drivers.protocol import ToolName
+    from feedd.motion.tools import round_the_cup, turned_half
+    from sim.tools import tool_frames
+
+    frames = tool_frames()
+    grasp = frames[ToolName.GRASP]
+
+    def in_rim(frame: np.ndarray) -> np.ndarray:  # the grasp point (on the cup's axis) in a rim frame
+        return frame[:3, :3].T @ (grasp.offset[:3, 3] - frame[:3, 3])
+
+    for held in (frames[ToolName.CUP_RIM], turned_half(frames[ToolName.CUP_RIM], grasp)):
+        f = held.offset
+        assert np.allclose(round_the_cup(held, grasp, 0.0).offset, f)
+        assert np.allclose(round_the_cup(round_the_cup(held, grasp, 30.0), grasp, -30.0).offset, f)
+        for degrees in (45.0, 90.0, -120.0):
+            moved = round_the_cup(held, grasp, degrees).offset
+            assert np.allclose(in_rim(moved), in_rim(f)), "same radius and height over the grasp point"
+            assert np.allclose(moved[:3, 2], f[:3, 2]), "the cup's axis is not turned"
+        # Counter-clockwise about the cup's axis: a quarter turn puts the point where the rim frame's
+        # +y was, and its x (out to the rim) along that +y.
+        quarter = round_the_cup(held, grasp, 90.0).offset
+        radius = float(-in_rim(f)[0])
+        axis_point = f[:3, 3] - radius * f[:3, 0]
+        assert np.allclose(quarter[:3, 3], axis_point + radius * f[:3, 1], atol=1e-9)
+        assert np.allclose(quarter[:3, 0], f[:3, 1], atol=1e-9)

@@ -32,6 +32,10 @@ tilt needs a fresh estimate too (the same hold, then the cup goes back); its lat
 the cup about the rim and hide the whole face behind the hand, need the mouth seen within
 ``TILT_MOUTH_MAX_AGE_S``.
 
+The rim point that goes to the lips is ``drink.rim_azimuth_deg`` round the cup from the one opposite
+the palm (``rim_frame``; the grasp itself is the driver's: ``held_frame``): the hand is turned to the
+side at the face, which keeps the Panda's tilt on its wrist.
+
 Results: a ``Sip`` per sip (with the simulator's millilitres drunk and spilled, evaluation only).
 """
 
@@ -43,7 +47,7 @@ import logging
 import math
 import uuid
 from collections.abc import AsyncIterator, Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from typing import Any, ClassVar, Protocol
 
@@ -65,8 +69,9 @@ from feedd.motion.drink import (
     upright_toward,
 )
 from feedd.motion.motion import GoalProvider, MotionResult, fixed_goal
-from feedd.motion.rotations import matrix_to_quat
-from feedd.motion.tools import turned_half, with_tool
+from feedd.motion.planner import Tolerance
+from feedd.motion.rotations import matrix_to_quat, pose_from_rotation, quat_to_matrix
+from feedd.motion.tools import round_the_cup, turned_half, with_tool
 from feedd.runtime.context import Flow, FlowContext, FlowResult, Outcome, Step
 from feedd.runtime.machine import Core, StateSpec, Transition, transition
 from feedd.vision.cup import CupSighting, find_cup
@@ -84,9 +89,19 @@ GRASP_ATTEMPTS = 2  # an askew grasp is let go, the cup looked at again and take
 # Let go, an askew cup rights itself where it stood; seen farther than this from the first look, it fell
 # or the second look saw something else: not taken again.
 REGRASP_MAX_MOVE_M = 0.03
+# The open fingers (80 mm) pass the 76 mm cup with 2 mm a side. So the hand ends its move down to the
+# approach line within 1.5 mm and 0.5 degrees (the planner's default, 5 mm, left it 5.5 mm to the side),
+# and goes in on the line at the speed it has at the mouth, its waypoints 5 mm apart. Measured in the
+# sim (seed 408, the 45-degree rim point's arm posture): at the carry's 15 cm/s with waypoints 2 cm
+# apart the hand swung 12 mm off the line going in and pushed the cup over; slowed alone, 6.6 mm; with
+# the close waypoints too, under 2.6 mm, and the cup moved 2 mm. The same for backing out of it.
+ON_THE_LINE = Tolerance(position=0.0015, rotation=math.radians(0.5))
+AT_CUP_SPACING_M = 0.005
+AT_CUP_SPEED_MPS = 0.06  # at most (the measured speed; slower when the person's near-face speed is)
 PUT_DOWN_CLEARANCE_M = 0.003  # let go this far over where it stood (the planner stops within 5 mm)
-# Between the table and the face the cup passes here (the grasp's heading kept): straight from the
-# grasp posture to the face the Panda's joints 2 and 5 run into their limits (measured in the sim).
+# Between the table and the face the cup passes here (``held_frame``'s point; the grasp's heading
+# kept): straight from the grasp posture to the face the Panda's joints 2 and 5 run into their limits
+# (measured in the sim).
 TRANSIT = np.array([0.45, -0.05, 0.30])
 # Before the grasp the hand goes to the stand-off of the taught delivery point, the cup's heading along
 # this face normal (the person's nominal one): from home that puts the wrist in the posture that reaches
@@ -98,12 +113,15 @@ READY_DISTANCE_M = 0.30  # from the taught delivery point: farther than the stan
 # reaches the bowl of peas; turned 30 degrees clockwise every link clears the bowls by 4 mm or more
 # (checked with PyBullet's closest points along the planned path).
 GRASP_HEADING_OFFSET_DEG = -30.0
-# Turned half a turn (drink.hand_turned), the hand takes the cup coming in 90 degrees further round,
-# near the heading it has at the face: the carry to the face then turns joint 7 little, and the tilt
-# at the lips keeps it inside its range (side grasp: none of 58 postures tilts 70 degrees clear,
-# bench/bench_tilt_reach.py; turned: 17 of 68). From 60 degrees or less joint 7 left its range on the
-# way to the transit (the path rehearsed on the model from the spoon holder). In the sim's table
-# layout this hand sweeps the bottle (knocked 12 cm on seed 33), which is why hand_turned is off.
+# The tilt: with the rim point opposite the palm at the lips (drink.rim_azimuth_deg = 0) the tilt turns
+# joint 7 into its limit at 45-50 degrees and the shoulder swings to hold the rim (none of 58 postures
+# tilts 70 degrees clear, bench/bench_tilt_reach.py). The default drinks from the rim point 45 degrees
+# round the cup instead, the hand turned to the side at the face, and the tilt runs on the wrist.
+# Turned half a turn (drink.hand_turned, an alternative kept off), the hand takes the cup coming in 90
+# degrees further round, near the heading it has at the face: the carry to the face then turns joint 7
+# little, and the tilt at the lips keeps it inside its range (turned: 17 of 68). From 60 degrees or
+# less joint 7 left its range on the way to the transit (the path rehearsed on the model from the spoon
+# holder). In the sim's table layout this hand sweeps the bottle (knocked 12 cm on seed 33).
 TURNED_GRASP_HEADING_OFFSET_DEG = 90.0
 SETTLE_AFTER_SIP_S = 1.0  # what is still running over the rim when the cup is upright again
 TILT_EPS_DEG = 0.5
@@ -280,6 +298,8 @@ class DrinkRun:
     sips: list[dict[str, Any]] = field(default_factory=list)
     sip: SipRun | None = None
     result: str = ""  # "" while it runs; then cancelled | face_lost | missed | grasp_askew (done if none)
+    standoff_rim: FloatArray | None = None  # where the rim waited at the stand-off, before the lips
+    reached_lips: bool = False
 
 
 def _rounded(v: FloatArray) -> list[float]:
@@ -426,14 +446,39 @@ class DrinkFlow(Flow):
         return np.asarray(frame.offset, dtype=float)
 
     @property
-    def rim_frame(self) -> ToolFrame:
-        """The rim pivot in the hand as this flow grasps: the driver's CUP_RIM frame, or that frame with
-        the hand turned half a turn about its approach axis (``drink.hand_turned``)."""
+    def held_frame(self) -> ToolFrame:
+        """The rim point opposite the palm as this flow grasps: the driver's CUP_RIM frame, or that
+        frame with the hand turned half a turn about its approach axis (``drink.hand_turned``). The
+        table's poses (the transit, the grasp and putting it back) are this point's."""
         rim = self.ctx.driver_info.tools.get(ToolName.CUP_RIM)
         grasp = self.ctx.driver_info.tools.get(ToolName.GRASP)
         if rim is None or grasp is None:
             raise SafetyFault("this robot has no cup_rim and grasp tool points: it cannot hold a cup")
         return turned_half(rim, grasp) if self.ctx.config.drink.hand_turned else rim
+
+    @property
+    def rim_frame(self) -> ToolFrame:
+        """The rim point that goes to the lips: ``held_frame`` moved ``drink.rim_azimuth_deg`` round
+        the cup. Every motion of the held cup steers this point."""
+        held = self.held_frame  # refuses a robot without cup_rim and grasp points
+        grasp = self.ctx.driver_info.tools[ToolName.GRASP]
+        return round_the_cup(held, grasp, self.ctx.config.drink.rim_azimuth_deg)
+
+    def rim_pose_from_held(
+        self, position: FloatArray, quaternion: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """The pose of ``rim_frame`` when ``held_frame`` is at (``position``, ``quaternion``): the same
+        hand. The moves at the table keep the hand where the driver's own rim frame puts it, so the
+        arm takes the cup as it did before the rim point was chosen (only the face's poses change)."""
+        held = pose_from_rotation(position, quat_to_matrix(quaternion))
+        pose = held @ np.linalg.inv(self.held_frame.offset) @ self.rim_frame.offset
+        return pose[:3, 3], matrix_to_quat(pose[:3, :3])
+
+    def _transit(self, run: DrinkRun) -> tuple[FloatArray, FloatArray]:
+        """Between the table and the face, the hand as at the grasp (``held_frame``'s point on TRANSIT;
+        the lips' rim point is round the cup from it: 29 mm at 45 degrees on the sim's 76 mm cup)."""
+        assert run.approach is not None
+        return self.rim_pose_from_held(TRANSIT, upright_toward(run.approach))
 
     @property
     def rim_kin(self) -> KinematicModel:
@@ -475,19 +520,33 @@ class DrinkFlow(Flow):
         self, name: str, goal_position: FloatArray, quaternion: FloatArray
     ) -> MotionResult | None:
         """Upright along the straight line to ``goal_position``, waypoint by waypoint."""
-        spacing = self.ctx.config.drink.waypoint_spacing_m
+        return await self._rim_move(name, self._carry_goal(goal_position, quaternion))
+
+    def _carry_goal(
+        self, goal_position: FloatArray, quaternion: FloatArray, spacing: float | None = None
+    ) -> WaypointGoal:
+        spacing = spacing or self.ctx.config.drink.waypoint_spacing_m
         start = self._rim_pose()[:3, 3]
         waypoints = carry_waypoints(start, goal_position, spacing)
         rim_kin = self.rim_kin
-        goal = WaypointGoal(
+        return WaypointGoal(
             waypoints, quaternion, lambda: rim_kin.tool_pose(self.ctx.joint_positions())[:3, 3], spacing
         )
-        return await self._rim_move(name, goal)
 
-    async def _carry_checked(self, name: str, goal_position: FloatArray, quaternion: FloatArray) -> None:
-        result = await self._carry_line(name, goal_position, quaternion)
-        if result is not MotionResult.REACHED:
-            raise SafetyFault(f"{name}: {result.value if result else 'no result'}")
+    async def _carry_checked(
+        self, name: str, goal_position: FloatArray, quaternion: FloatArray, *, at_cup: bool = False
+    ) -> None:
+        """Upright along the straight line, waypoint by waypoint, and it must arrive (else a SafetyFault
+        saying why it stopped). ``at_cup``: the open fingers going round the cup, on the line
+        (ON_THE_LINE), slowly (AT_CUP_SPEED_MPS), waypoints AT_CUP_SPACING_M apart."""
+        if not at_cup:
+            goal = self._carry_goal(goal_position, quaternion)
+            await self.ctx.go_checked(name, goal, frame=self.rim_frame)
+            return
+        goal = self._carry_goal(goal_position, quaternion, AT_CUP_SPACING_M)
+        speed = min(self.ctx.settings.speed_near_mps, AT_CUP_SPEED_MPS)
+        slow = replace(self.ctx.speed_profile(), far_speed=speed, near_speed=speed)
+        await self.ctx.go_checked(name, goal, frame=self.rim_frame, tolerance=ON_THE_LINE, speed=slow)
 
     # ------------------------------------------------------------------ the mouth
 
@@ -583,15 +642,18 @@ class DrinkFlow(Flow):
         return np.array(drink.ready_posture, dtype=float) if drink.hand_turned else None
 
     def _ready_pose(self) -> tuple[FloatArray, FloatArray]:
+        # The lips' rim point, as at the face: the wrist then takes the posture that turns the hand from
+        # the grasp's heading to the face's (from the grasp's hand here, the carry to the stand-off
+        # stalled on the fake arm with the 45-degree rim point).
         return standoff_pose(self.ctx.fallback_mouth(), READY_FACE_NORMAL, READY_DISTANCE_M)
 
     def _grasp_rim(self, run: DrinkRun) -> tuple[FloatArray, FloatArray]:
-        """Where the rim pivot is when the fingers are round the cup: the rim point on the grasp heading
-        through the cup's axis (the far side from the palm)."""
+        """Where the rim pivot (``rim_frame``) is when the fingers are round the cup: the hand with
+        ``held_frame`` on the grasp heading through the cup's axis (the far side from the palm)."""
         if run.cup is None or run.approach is None:
             raise SafetyFault("no cup was seen")
         radius, _ = self._rim_from_axis()
-        return run.cup.axis_top + radius * run.approach, upright_toward(run.approach)
+        return self.rim_pose_from_held(run.cup.axis_top + radius * run.approach, upright_toward(run.approach))
 
     async def _grasp(self) -> None:
         ctx = self.ctx
@@ -607,14 +669,14 @@ class DrinkFlow(Flow):
             await self._back_out_of_cup(run)
             await ctx.go_checked("home", ctx.home_goal())
         await self._rim_checked("ready", fixed_goal(*self._ready_pose()), posture=self._ready_posture())
-        await self._carry_checked("to_transit", TRANSIT, self._grasp_rim(run)[1])
+        await self._carry_checked("to_transit", *self._transit(run))
         radius, _ = self._rim_from_axis()
         for attempt in range(1, GRASP_ATTEMPTS + 1):
             at, quaternion = self._grasp_rim(run)
             above = at - PRE_GRASP_M * run.approach + np.array([0.0, 0.0, ABOVE_PRE_M])
             await self._rim_checked("above_cup", fixed_goal(above, quaternion))
-            await self._carry_checked("to_cup", at - PRE_GRASP_M * run.approach, quaternion)
-            await self._carry_checked("round_cup", at, quaternion)
+            await self._carry_checked("to_cup", at - PRE_GRASP_M * run.approach, quaternion, at_cup=True)
+            await self._carry_checked("round_cup", at, quaternion, at_cup=True)
             state = await ctx.grasp()
             ctx.publish_result(
                 tools.ToolChange(ToolName.CUP_RIM.value, "take_cup", state.result.value, state.width)
@@ -669,7 +731,7 @@ class DrinkFlow(Flow):
             await self._face_lost(f"calibrating the mouth ({err.message})")
             return
         async with self._tracking():
-            await self._carry_checked("to_transit", TRANSIT, upright_toward(run.approach))
+            await self._carry_checked("to_transit", *self._transit(run))
             mouth = await self._wait_for_mouth(ctx.config.safety.face_lost_retreat_s)
             if mouth is None:
                 await self._face_lost("carrying the cup")
@@ -690,6 +752,7 @@ class DrinkFlow(Flow):
         if result is MotionResult.GOAL_LOST:
             await self._face_lost("carrying the cup")
         elif result is MotionResult.REACHED:
+            run.standoff_rim = self._rim_pose()[:3, 3].copy()
             await ctx.next("at_standoff", S.TO_LIPS)
         else:
             raise SafetyFault(f"to_standoff: {result.value if result else 'no result'}")
@@ -703,6 +766,7 @@ class DrinkFlow(Flow):
             goal = self._toward_face(lambda m: lips_pose(m.position, m.face_normal))
             result = await self._rim_move("to_lips", goal, lost_grace=ctx.config.safety.face_lost_retreat_s)
         if result is MotionResult.REACHED:
+            self._require_run().reached_lips = True
             await ctx.fire("at_lips")
         elif result is MotionResult.GOAL_LOST:
             await self._face_lost("bringing the cup to the lips")
@@ -803,11 +867,20 @@ class DrinkFlow(Flow):
         await self.ctx.next("upright", S.MOVING_AWAY)
 
     async def _away_from_face(self) -> None:
-        """Back along the rim's heading to the stand-off distance from where the rim is, upright."""
+        """Back along the rim's heading, upright, ``drink.standoff_m`` from where the rim is. Stopped on
+        its way to the lips (never there), the cup goes back only as far as it came from the stand-off:
+        backed the whole stand-off from there, the Panda's elbow and wrist met their limits (fake arm,
+        45-degree rim point). Neither reads a mouth estimate (an old one may be far off)."""
         rim = self._rim_pose()
         heading = horizontal_normal(rim[:3, 0])
-        back = rim[:3, 3] - self.ctx.config.drink.standoff_m * heading
-        await self._carry_checked("away_from_face", back, upright_toward(heading))
+        distance = self.ctx.config.drink.standoff_m
+        run = self.run
+        if run is not None and run.standoff_rim is not None and not run.reached_lips:
+            came = float((rim[:3, 3] - run.standoff_rim) @ heading)
+            distance = min(distance, max(0.0, came))
+        if distance > 0.005:
+            back = rim[:3, 3] - distance * heading
+            await self._carry_checked("away_from_face", back, upright_toward(heading))
 
     async def _move_away(self) -> None:
         await self._away_from_face()
@@ -844,9 +917,9 @@ class DrinkFlow(Flow):
             await self._back_out_of_cup(run)  # empty hand near the cup (a cancel during the grasp)
         if held.holding is not ToolName.SPOON and run is not None and run.cup is not None:
             # Back the way the hand came: the transit, the ready pose, then home.
-            if float(np.linalg.norm(self._rim_pose()[:3, 3] - TRANSIT)) > 0.02:
-                heading = upright_toward(horizontal_normal(self._rim_pose()[:3, 0]))
-                await self._carry_checked("to_transit", TRANSIT, heading)
+            transit = self._transit(run)
+            if float(np.linalg.norm(self._rim_pose()[:3, 3] - transit[0])) > 0.02:
+                await self._carry_checked("to_transit", *transit)
             await self._rim_checked("ready", fixed_goal(*self._ready_pose()), posture=self._ready_posture())
         step = await ctx.move(ctx.motion("home", ctx.home_goal()))
         if step.result is not MotionResult.REACHED:
@@ -878,7 +951,7 @@ class DrinkFlow(Flow):
         open fingers came in."""
         assert run.approach is not None
         pre = at - PRE_GRASP_M * run.approach
-        await self._carry_checked("off_cup", pre, quaternion)
+        await self._carry_checked("off_cup", pre, quaternion, at_cup=True)
         await self._carry_checked("up_from_cup", pre + np.array([0.0, 0.0, ABOVE_PRE_M]), quaternion)
 
     async def _let_go(self, action: str, what: str, width: float | None = None) -> None:
@@ -898,8 +971,9 @@ class DrinkFlow(Flow):
             # A cup held with no record of where it stood (after a restart): down where it is, slowly.
             raise SafetyFault("a cup is held but it is not known where it stood: put it down by hand")
         at, quaternion = self._grasp_rim(run)
-        if rim[0, 3] > TRANSIT[0] or rim[2, 3] > at[2] + LIFT_M + 0.05:
-            await self._carry_checked("to_transit", TRANSIT, upright_toward(run.approach))
+        transit = self._transit(run)
+        if rim[0, 3] > transit[0][0] or rim[2, 3] > at[2] + LIFT_M + 0.05:
+            await self._carry_checked("to_transit", *transit)
         await self._carry_checked("over_spot", at + np.array([0.0, 0.0, LIFT_M]), quaternion)
         await self._carry_checked("put_down", at + np.array([0.0, 0.0, PUT_DOWN_CLEARANCE_M]), quaternion)
         await self._let_go("put_back_cup", "the cup")

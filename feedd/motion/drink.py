@@ -3,10 +3,11 @@
 Carry: the cup stays upright (tool z vertical) while it moves along the straight line from where it is
 to its goal, through waypoints every ``drink.waypoint_spacing_m`` (the paper: 2 cm), each one handed to
 the planner only when the cup is near the one before. The stand-off is 20 cm in front of the mouth
-along the face's normal; the lips pose puts the rim pivot (``ToolName.CUP_RIM``) just under the lower
-lip. Tilt: the rim pivot stays where it is while the cup turns about the horizontal axis through it
-(the tool y axis); the hand's path is then a circular orbit about the pivot (``orbit``), sampled
-densely in time by ``TiltGoal``. Positive tilt tips the cup's mouth toward the person (tool +x).
+along the face's normal; the lips pose puts the rim pivot (the drink flow's rim frame: the driver's
+``ToolName.CUP_RIM`` moved ``drink.rim_azimuth_deg`` round the cup) just under the lower lip. Tilt: the
+rim pivot stays where it is while the cup turns about the horizontal axis through it (the tool y
+axis); the hand's path is then a circular orbit about the pivot (``orbit``), sampled densely in time
+by ``TiltGoal``. Positive tilt tips the cup's mouth toward the person (tool +x).
 """
 
 from __future__ import annotations

@@ -61,3 +61,20 @@ def turned_half(frame: ToolFrame, grasp: ToolFrame) -> ToolFrame:
     g = np.asarray(grasp.offset, dtype=float)
     turned: FloatArray = g @ half_turn @ np.linalg.inv(g) @ np.asarray(frame.offset, dtype=float)
     return ToolFrame(frame.name, turned)
+
+
+def round_the_cup(frame: ToolFrame, grasp: ToolFrame, degrees: float) -> ToolFrame:
+    """``frame`` (a rim point, z up the cup's axis, x out to the rim) moved ``degrees`` round the rim,
+    counter-clockwise about its own z (seen from above when the cup is upright), about the cup's axis:
+    the line along ``frame``'s z through ``grasp``'s point (the fingers hold the cup across its axis).
+    A round cup can be drunk from any point of its rim, and which one goes to the lips sets how the
+    hand is turned at the face. Radius and height over the grasp point are kept."""
+    f = np.asarray(frame.offset, dtype=float)
+    axis_point = (np.linalg.inv(f) @ np.append(np.asarray(grasp.offset, dtype=float)[:3, 3], 1.0))[:3]
+    c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
+    turn = np.eye(4)
+    turn[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+    to_axis, from_axis = np.eye(4), np.eye(4)
+    to_axis[:3, 3], from_axis[:3, 3] = axis_point, -axis_point
+    moved: FloatArray = f @ to_axis @ turn @ from_axis
+    return ToolFrame(frame.name, moved)

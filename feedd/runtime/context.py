@@ -32,6 +32,7 @@ from feedd.errors import SafetyFault
 from feedd.events import EventKind
 from feedd.motion.limits import SpeedProfile, Workspace
 from feedd.motion.motion import GoalProvider, Motion, MotionParams, MotionResult, MotionStep, fixed_goal
+from feedd.motion.planner import Tolerance
 from feedd.motion.rotations import matrix_to_quat
 from feedd.motion.tools import with_tool
 from feedd.runtime.machine import StateSpec, Transition
@@ -224,10 +225,12 @@ class FlowContext:
         posture: FloatArray | None = None,
         tool: ToolName | None = None,
         frame: ToolFrame | None = None,
+        tolerance: Tolerance | None = None,
     ) -> Motion:
         """A motion of the tool point (the spoon frame), or of ``tool``'s point, or of ``frame``'s (a
         tool frame the flow composed, such as a turned grasp's): the goal is that point's pose, and the
-        workspace box holds that point."""
+        workspace box holds that point. ``tolerance``: how close counts as there (the planner's
+        default, 5 mm and 2 degrees, unless a move needs finer)."""
         cfg = self.config
         kin = self.kin
         if frame is not None:
@@ -252,6 +255,7 @@ class FlowContext:
             params=params,
             face=self._rt.perception.face_point,
             preferred_posture=self.home_q if posture is None else posture,
+            tolerance=tolerance,
         )
 
     async def move(self, motion: Motion) -> MotionStep:
