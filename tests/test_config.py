@@ -109,6 +109,8 @@ def test_check_config_command(tmp_path: Path) -> None:
             "below workspace_max[0]",
         ),
         ("[poses]\nhome_joints = [0.1, 0.2]\n", "poses.home_joints", "has 7 joints"),
+        # the slowing band must start beyond the 5 cm where the speed is speed_near (else every motion fails)
+        ("[meal]\nnear_face_m = 0.05\n", "meal.near_face_m", "greater than 0.05"),
         (
             "[poses]\ndelivery_fallback = [1.20, 0.10, 0.40]\n",
             "poses.delivery_fallback",

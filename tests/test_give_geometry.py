@@ -178,3 +178,27 @@ async def test_a_give_that_cannot_be_taken_is_refused_at_once_with_its_reason_an
             assert c.state.value == "idle"
     finally:
         await c.stop()
+
+
+def test_what_the_fingers_cannot_hold_is_not_picked_up_even_when_tapped() -> None:
+    from dataclasses import replace
+
+    from feedd.flows.give import not_handed_over
+
+    table = SceneTable()
+    # The drinking cup on its stand, as the workspace camera sees it: one grey blob 89 mm across.
+    stand = replace(_candidate("object", ("grey", "blue"), -0.1, -0.42), width=0.089, length=0.103)
+    table.update(
+        [stand, _candidate("jar", ("red",), -0.1, -0.60), _candidate("cup", ("white",), 0.1, -0.5)],
+        np.eye(4),
+        1.0,
+    )
+    seen = {o.name: o for o in table.snapshot(1.0)}
+    refusal = not_handed_over(seen["object"], "rice")
+    assert refusal == Refusal(
+        "not_graspable", "the grey object is 89 mm across: the fingers hold at most 70 mm"
+    )
+    assert not_handed_over(seen["cup"], "rice") == Refusal(
+        "not_graspable", "a cup is drunk from, not handed over: say drink"
+    )
+    assert not_handed_over(seen["jar"], "rice") is None

@@ -80,6 +80,24 @@ RELEASE_BACK_OFF_M = 0.05
 HANDOVER_TABLE_CLEARANCE_M = 0.04  # up from what was let go, before going home
 
 
+def not_handed_over(target: SceneObject, food: str) -> Refusal | None:
+    """Why ``target`` (tapped or described) is not picked up, or None: a bowl is fed from, a cup is
+    drunk from, and what is wider than the open fingers cannot be held (the drinking cup on its
+    stand is seen as one grey object 89 mm across; a grasp at its centroid would tip the cup)."""
+    if target.name == "bowl":
+        return Refusal("not_seen", f"a bowl is fed from, not handed over: say feed me the {food}")
+    if target.name == "cup":
+        return Refusal("not_graspable", "a cup is drunk from, not handed over: say drink")
+    widest = FINGER_OPENING_M - FINGER_MARGIN_M
+    if target.width > widest:
+        return Refusal(
+            "not_graspable",
+            f"the {target.spoken()} is {1000 * target.width:.0f} mm across: the fingers hold at most "
+            f"{1000 * widest:.0f} mm",
+        )
+    return None
+
+
 class GiveState(StrEnum):
     FINDING_OBJECT = "finding_object"
     GIVE_STOWING_SPOON = "give_stowing_spoon"
@@ -159,7 +177,8 @@ class HandOver(FlowResult):
     description: str | None
     success: bool
     result: str  # handed_over, refused, grasp_failed, put_back, cancelled
-    code: str  # a refusal's stable code: ambiguous, not_seen, no_objects, stale, unclear, wrong_side
+    code: str  # a refusal's stable code: ambiguous, not_seen, no_objects, stale, unclear, wrong_side,
+    # not_graspable
     reason: str
     source: str
     command_id: int
@@ -435,9 +454,9 @@ class GiveFlow(Flow):
         if isinstance(chosen, Refusal):
             await self._refuse(run, chosen)
             return
-        if chosen.name == "bowl":
-            reason = f"a bowl is fed from, not handed over: say feed me the {_food_word(run)}"
-            await self._refuse(run, Refusal("not_seen", reason))
+        refusal = not_handed_over(chosen, _food_word(run))
+        if refusal is not None:
+            await self._refuse(run, refusal)
             return
         run.target = chosen
         run.truth = self._truth(chosen)

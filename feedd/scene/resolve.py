@@ -18,7 +18,9 @@ from feedd.inputs.object_reference import ObjectDescription, Unclear, describe
 from feedd.inputs.scene import person_right
 from feedd.scene.table import SceneObject, SceneTable
 
-RefusalCode = Literal["unclear", "no_objects", "not_seen", "ambiguous", "wrong_side", "stale"]
+RefusalCode = Literal[
+    "unclear", "no_objects", "not_seen", "ambiguous", "wrong_side", "stale", "not_graspable"
+]
 
 # Words a person puts in front of the noun that the camera cannot check: "medicine jar", "slice of apple".
 QUALIFIERS = frozenset(
