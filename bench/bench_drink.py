@@ -10,6 +10,8 @@ with the sim's true mouth (evaluation only), over the frames in which the cup or
 mouth: the depth image at the true mouth's pixel is more than 1 cm nearer than the true mouth. The
 true mouth is read when the estimate is made, at most one control tick after the frame (the head
 drifts at most about 2 cm/s: under 1 mm). Counted too: how many hidden-mouth frames gave no estimate.
+The farthest-off estimates are listed with the seed, the flow's state, whether the face was detected
+in that frame or found again by its patches, the plane's triple and the face box.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from feedd.drivers.protocol import Frame
 from feedd.vision.geometry import base_to_camera, project
 
 HIDDEN_NEARER_M = 0.01  # the depth at the true mouth's pixel this much nearer: something hides it
+WORST_KEPT = 5  # the farthest-off hidden-mouth estimates reported with their face box and plane triple
 
 
 def _percentiles(values: list[float], scale: float = 1.0) -> dict[str, float | int | None]:
@@ -74,6 +77,7 @@ async def main(runs: int, seed: int) -> dict[str, Any]:
     hidden_errors: list[float] = []
     visible_errors: list[float] = []
     hidden_without_estimate = [0]
+    worst: list[dict[str, Any]] = []  # the hidden-mouth estimates farthest off, with what made them
     original = demo._one_drink
 
     async def measured(daemon: Any, sub: Any, run_index: int) -> dict[str, Any]:
@@ -91,6 +95,20 @@ async def main(runs: int, seed: int) -> dict[str, Any]:
             elif result is not None and hidden is not None:
                 error = float(np.linalg.norm(result.position - mouth))
                 (hidden_errors if hidden else visible_errors).append(error)
+                if hidden:
+                    worst.append(
+                        {
+                            "error_mm": round(1000.0 * error, 1),
+                            "seed": daemon.config.driver.seed,
+                            "stamp_s": round(result.stamp, 2),
+                            "state": str(daemon.controller.state),
+                            "detected": result.detected,
+                            "triple": result.triple,
+                            "face_box": [result.face.x, result.face.y, result.face.width, result.face.height],
+                        }
+                    )
+                    worst.sort(key=lambda w: -w["error_mm"])
+                    del worst[WORST_KEPT:]
             return result
 
         estimator.estimate = measured_estimate
@@ -148,6 +166,7 @@ async def main(runs: int, seed: int) -> dict[str, Any]:
         ],
         "mouth_error_mm_mouth_hidden": _percentiles(hidden_errors, 1000.0),
         "mouth_hidden_frames_without_estimate": hidden_without_estimate[0],
+        "mouth_hidden_worst": worst,
         "mouth_error_mm_mouth_visible": _percentiles(visible_errors, 1000.0),
         "wall_s": summary["wall_s"],
     }

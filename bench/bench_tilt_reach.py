@@ -1,7 +1,7 @@
 """Can the Panda tilt the cup 70 degrees at the lips? Arm postures for the side grasp and its turn.
 
 Usage:
-    .venv/bin/python bench/bench_tilt_reach.py [--trials 100] [--seed 1] [--json]
+    .venv/bin/python bench/bench_tilt_reach.py [--trials 100] [--seed 1] [--azimuth 45 0] [--json]
 
 The drink's tilt turns the cup about the rim at the lips (feedd.motion.drink.TiltGoal). For each of a
 few faces (the sim person's nominal mouth and face normal, moved and turned), the lips pose is solved
@@ -10,7 +10,10 @@ posture the whole tilt is run on the kinematic model, nothing else: no sim, no r
 tilts "clear" when the tilt reaches its end and joints 1-4 (shoulder and elbow, what swings at the
 face) each move less than 0.5 rad. Two grasps of the same cup: the sim's side grasp (``CUP_RIM``), and
 the hand turned 180 degrees about its approach axis, which holds the same cup with joint 7 half a turn
-away (feedd.motion.tools.turned_half; the drink flow's grasp with ``drink.hand_turned``).
+away (feedd.motion.tools.turned_half; the drink flow's grasp with ``drink.hand_turned``). Each is
+tried with the rim point that goes to the lips moved round the cup by each ``--azimuth`` (degrees,
+``drink.rim_azimuth_deg``, feedd.motion.tools.round_the_cup): 0 is the driver's CUP_RIM, opposite
+the palm.
 
 It prints, per grasp and face, the postures found and how many tilt clear, and joint 7 at the lips and
 at the end for the best one.
@@ -30,7 +33,7 @@ from feedd.motion.drink import TiltGoal, lips_pose
 from feedd.motion.motion import Motion, MotionResult
 from feedd.motion.panda_model import PandaKinematics
 from feedd.motion.rotations import pose_from_rotation, quat_to_matrix
-from feedd.motion.tools import turned_half, with_tool
+from feedd.motion.tools import round_the_cup, turned_half, with_tool
 from sim.ik import UnreachablePose, solve_pose
 from sim.tools import tool_frames
 
@@ -73,14 +76,18 @@ def _tilt(
     return clear, q, swing
 
 
-def measure(trials: int, seed: int) -> dict[str, Any]:
+def measure(trials: int, seed: int, azimuths: tuple[float, ...] = (45.0, 0.0)) -> dict[str, Any]:
     base = PandaKinematics()
     frames = tool_frames()
-    rim = frames[ToolName.CUP_RIM]
-    grasps = {"side": rim, "side_turned_half": turned_half(rim, frames[ToolName.GRASP])}
+    rim, grasp = frames[ToolName.CUP_RIM], frames[ToolName.GRASP]
+    grasps = {}
+    for azimuth in azimuths:
+        grasps[f"side@{azimuth:g}"] = round_the_cup(rim, grasp, azimuth)
+        grasps[f"turned@{azimuth:g}"] = round_the_cup(turned_half(rim, grasp), grasp, azimuth)
     lower = np.asarray(base.limits.lower)
     upper = np.asarray(base.limits.upper)
     out: dict[str, Any] = {"trials": trials, "seed": seed, "tilt_deg": TILT_DEG, "grasps": {}}
+    out["azimuths_deg"] = list(azimuths)
     for name, frame in grasps.items():
         kin = with_tool(base, frame)
         rng = np.random.default_rng(seed)
@@ -122,9 +129,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=100, help="random starting postures per face")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument(
+        "--azimuth", type=float, nargs="+", default=[45.0, 0.0], help="rim points round the cup, degrees"
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
-    result = measure(args.trials, args.seed)
+    result = measure(args.trials, args.seed, tuple(args.azimuth))
     if args.json:
         print(json.dumps(result, indent=2))
         return

@@ -12,7 +12,8 @@ Each run's ``duration_s`` is sim time, from the drink command to the arm back ho
 
 Summary (the JSON keys are a contract): ``runs``, ``succeeded``, ``per_run`` (each ``sips``, ``ml``,
 ``spilled_ml``, ``duration_s``), and more. A run is ``ok`` when some ml reached the mouth, at most
-MAX_SPILL_ML were spilled, and the cup stands back on its stand.
+MAX_SPILL_ML were spilled, nothing on the table moved more than KNOCKED_MM, and the cup stands back
+on its stand.
 """
 
 from __future__ import annotations

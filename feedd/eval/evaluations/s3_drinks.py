@@ -1,8 +1,9 @@
 """s3-drinks: the drinking paper's success count (13 of 13 runs), from ``feedd demo --flow drink``.
 
 A run is one drink in a fresh sim world seeded seed + i (feedd/demos/drink.py: the demo is the
-person, saying go at every gate and less when it has drunk). Success: some ml reached the mouth and
-the cup is back on the table.
+person, saying go at every gate and less when it has drunk). Success, the demo's own rule: some ml
+reached the mouth, at most 5 ml spilled in the run's world, nothing on the table knocked over 1 cm,
+and the cup back on its stand.
 """
 
 from __future__ import annotations
