@@ -245,10 +245,14 @@ async def test_a_real_bite_over_the_websocket_while_a_client_stalls(live: Live) 
 
             r = await http.post("/api/v1/commands/start_meal", json={"args": {"food": "rice"}})
             assert r.status_code == 200, [e.data for e in live.published if e.kind is EventKind.FAULT]
-            assert await wait_state(ws, frames, {"calibrating"}) == "calibrating"
-            # the arm really moves now: settings are locked
+            # The arm really moves now: settings are locked. Asked at once: the WebSocket's frames
+            # still carry the flood, and by the time it shows "calibrating" the calibration may be over.
             locked = await http.patch("/api/v1/settings", json={"max_rescoops": 2})
-            assert locked.status_code == 409 and locked.json()["code"] == "robot_moving"
+            assert locked.status_code == 409 and locked.json()["code"] == "robot_moving", (
+                locked.json(),
+                live.daemon.controller.state,
+            )
+            assert await wait_state(ws, frames, {"calibrating"}) == "calibrating"
             await wait_state(ws, frames, {"idle"}, meal_open=True)
 
             await ws.send(json.dumps({"type": "command", "command": "go", "ref": "go-1"}))
