@@ -282,26 +282,13 @@ class Cup:
         self.particles: list[int] = _create_particles(client, settled_drink(ml) + base) if ml > 0 else []
         self.drunk = 0
         self.lost = 0  # fallen off the table: spilled and removed
-        self._spilled_before_refill = 0.0
         self._next_sleep_check = 0.0
+        # Put to sleep, the drink is where it was until the cup moves: (the cup's pose then, the drink's
+        # positions). Reading 200 particles costs 0.4 ms, and it was read every watch and every advance.
+        self._rest: tuple[FloatArray, FloatArray] | None = None
         pb.changeDynamics(
             self.body, -1, activationState=pb.ACTIVATION_STATE_ENABLE_SLEEPING, physicsClientId=client
         )
-        self._sleep(self.particles)
-
-    def refill(self, ml: int = DRINK_ML) -> None:
-        """Pour ``ml`` fresh into the cup where it stands (the paper's experimenter refills it between
-        runs); what was left in it or spilled is taken away. The totals drunk and spilled are kept."""
-        pose = self.pose()
-        if pose[2, 2] < math.cos(math.radians(5.0)):
-            raise ValueError("the cup is not standing upright: it cannot be refilled")
-        for particle in self.particles:
-            pb.removeBody(particle, physicsClientId=self._client)
-        local = settled_drink(ml) if ml > 0 else np.zeros((0, 3))
-        placed = local @ pose[:3, :3].T + pose[:3, 3]
-        self.particles = _create_particles(self._client, placed) if ml > 0 else []
-        self.lost = 0
-        self._spilled_before_refill += self._spilled_now(pose)
         self._sleep(self.particles)
 
     def pose(self) -> FloatArray:
@@ -324,7 +311,23 @@ class Cup:
         """Whether the lips hold the rim now, given whether they did (``were``)."""
         return self.rim_distance(mouth) < (LIPS_LEAVE_RIM_M if were else LIPS_TAKE_RIM_M)
 
+    def _cup_state(self) -> FloatArray:
+        position, orientation = pb.getBasePositionAndOrientation(self.body, physicsClientId=self._client)
+        return np.array([*position, *orientation])
+
+    def _at_rest(self) -> bool:
+        """The drink sleeps in a cup that has not moved at all since (a touch would have moved it)."""
+        if self._rest is None:
+            return False
+        if np.array_equal(self._cup_state(), self._rest[0]):
+            return True
+        self._rest = None
+        return False
+
     def _positions(self) -> FloatArray:
+        if self._at_rest():
+            assert self._rest is not None
+            return self._rest[1]
         return np.array(
             [pb.getBasePositionAndOrientation(p, physicsClientId=self._client)[0] for p in self.particles]
         ).reshape(-1, 3)
@@ -339,7 +342,7 @@ class Cup:
 
     def update(self, now: float, head_pose: FloatArray, mouth: FloatArray) -> None:
         """Take in what reached the lips; drop what fell off the table; let a still drink sleep."""
-        if not self.particles:
+        if not self.particles or self._at_rest():
             return
         positions = self._positions()
         pose = self.pose()
@@ -377,13 +380,8 @@ class Cup:
             pb.changeDynamics(
                 body, -1, activationState=pb.ACTIVATION_STATE_SLEEP, physicsClientId=self._client
             )
-
-    def _spilled_now(self, pose: FloatArray) -> float:
-        """ml out of the cup and not drunk since the last fill (the drink's particles only)."""
-        if not self.particles:
-            return float(self.lost)
-        in_cup = int(np.count_nonzero(self._inside(self._positions(), pose)))
-        return float(len(self.particles) - in_cup + self.lost)
+        self._rest = None  # read the drink where it lies now, then keep it
+        self._rest = (self._cup_state(), self._positions())
 
     def truth(self) -> CupTruth:
         pose = self.pose()
@@ -399,6 +397,6 @@ class Cup:
             on_table=on_table,
             ml_in_cup=float(in_cup),
             ml_drunk=float(self.drunk),
-            ml_spilled=self._spilled_before_refill + float(len(self.particles) - in_cup + self.lost),
+            ml_spilled=float(len(self.particles) - in_cup + self.lost),
             body=self.body,
         )
