@@ -53,8 +53,10 @@ def live_config(data_dir: Path, port: int) -> Config:
     data["store"]["data_dir"] = str(data_dir)
     data["api"] = {**data["api"], "host": "127.0.0.1", "port": port}
     # Playwright's client runs in this test's event loop, beside the daemon: its own work (launching
-    # the browser, decoding screenshots) stalls the loop past 0.1 s, which a real browser never does.
-    data["control"]["watchdog_s"] = 0.5
+    # the browser, decoding screenshots) stalls the loop, which a real browser never does. At 0.5 s the
+    # watchdog still tripped while idle in a fresh-clone CI run (0.506 s, before the first click); the
+    # watchdog has tests of its own (tests/test_safety_watchdog.py); this file tests the dashboard.
+    data["control"]["watchdog_s"] = 1.0  # the most the config allows
     return parse_config(data, origin="test")
 
 
