@@ -311,15 +311,11 @@ class Cup:
         """Whether the lips hold the rim now, given whether they did (``were``)."""
         return self.rim_distance(mouth) < (LIPS_LEAVE_RIM_M if were else LIPS_TAKE_RIM_M)
 
-    def _cup_state(self) -> FloatArray:
-        position, orientation = pb.getBasePositionAndOrientation(self.body, physicsClientId=self._client)
-        return np.array([*position, *orientation])
-
     def _at_rest(self) -> bool:
         """The drink sleeps in a cup that has not moved at all since (a touch would have moved it)."""
         if self._rest is None:
             return False
-        if np.array_equal(self._cup_state(), self._rest[0]):
+        if np.array_equal(self.pose(), self._rest[0]):
             return True
         self._rest = None
         return False
@@ -381,7 +377,7 @@ class Cup:
                 body, -1, activationState=pb.ACTIVATION_STATE_SLEEP, physicsClientId=self._client
             )
         self._rest = None  # read the drink where it lies now, then keep it
-        self._rest = (self._cup_state(), self._positions())
+        self._rest = (self.pose(), self._positions())
 
     def truth(self) -> CupTruth:
         pose = self.pose()
