@@ -1,9 +1,11 @@
 """The command watchdog between the control loop and the driver, and loop lag in the tick metrics.
 
 No command or heartbeat for ``control.watchdog_s`` of wall time halts the arm, in the driver (a thread
-of the sim's, not the event loop). Afterwards the arm stays halted and the controller faults with the
-driver's reason: nothing resumes by itself. Tested by freezing the event loop (a blocking call inside a
-loop callback) and by SIGSTOP of a ``feedd run`` subprocess.
+of the sim's, not the event loop). A halt mid-motion or mid-step stays: the controller faults with the
+driver's reason and nothing resumes by itself. A halt of an arm at rest (idle, nothing commanded,
+joints still) halted nothing, so the runtime enables it again and publishes ``watchdog_at_rest``; more
+than three of those in a minute is a fault again. Tested by freezing the event loop (a blocking call
+inside a loop callback).
 """
 
 from __future__ import annotations
@@ -20,8 +22,9 @@ import pytest
 from feedd.commands import Command, CommandKind, CommandSource
 from feedd.config import Config, load_config, parse_config
 from feedd.daemon import Daemon
-from feedd.events import EventBus
+from feedd.events import EventBus, EventKind
 from feedd.flows import MealController, State
+from feedd.runtime import runtime
 from tests.fakes import dip_demo, fake_driver, make_config
 
 FREEZE_S = 0.5
@@ -43,18 +46,28 @@ async def _until(controller: MealController, state: State, ticks: int = 60 * 300
     raise AssertionError(f"never reached {state}; in {controller.state} ({controller.fault_message})")
 
 
-async def test_an_idle_loop_keeps_the_watchdog_fed_and_a_frozen_one_faults() -> None:
+async def test_an_idle_loop_keeps_the_watchdog_fed_and_a_frozen_one_recovers_at_rest_up_to_a_limit() -> None:
     config = make_config(watchdog_s=WATCHDOG_S)
     driver, _world = fake_driver(config)
-    controller = MealController(
-        driver, config, EventBus(driver.clock.now), lockstep=True, scoop_demo=dip_demo()
-    )
+    bus = EventBus(driver.clock.now)
+    notices: list[dict[str, Any]] = []
+    bus.listen(lambda e: notices.append(e.data) if e.kind is EventKind.FAULT else None)
+    controller = MealController(driver, config, bus, lockstep=True, scoop_demo=dip_demo())
     await controller.start()
     try:
         wall_end = time.monotonic() + 0.4
         while time.monotonic() < wall_end:  # idle, 0.4 s of wall time: heartbeats every tick
             await controller.timers.next_tick()
         assert not driver.arm.halted and controller.state is State.IDLE
+        for n in range(1, runtime.AT_REST_RECOVERIES_MAX + 1):
+            _freeze_loop(FREEZE_S)
+            await controller.timers.sleep(0.1)
+            assert controller.state is State.IDLE, controller.fault_message
+            assert not driver.arm.halted, "an arm halted at rest was not enabled again"
+            assert controller.status()["health"]["loop"]["watchdog_recoveries_at_rest"] == n
+        assert [n["code"] for n in notices] == ["watchdog_at_rest"] * runtime.AT_REST_RECOVERIES_MAX
+        assert "watchdog:" in notices[0]["message"] and "enabled again" in notices[0]["message"]
+        # One more within the minute: not merely a busy computer; a latched fault with the reason.
         _freeze_loop(FREEZE_S)
         await controller.timers.sleep(0.1)
         assert controller.state is State.FAULT
@@ -132,6 +145,8 @@ async def test_real_time_lag_is_counted_and_a_stall_trips_the_watchdog(tmp_path:
         assert loop_health["tick_late"] > late_before
         assert loop_health["lag_max_s"] >= 0.3
         assert loop_health["tick_overruns"] == 0 or loop_health["tick_compute_max_s"] > 1 / 60
-        assert c.state is State.FAULT and "watchdog" in c.fault_message
+        # Idle: the stall tripped the watchdog and the arm, still, was enabled again.
+        assert loop_health["watchdog_recoveries_at_rest"] == 1
+        assert c.state is State.IDLE and not d.driver.arm.halted, c.fault_message
     finally:
         await d.stop()

@@ -8,7 +8,9 @@ here: ``state``, ``moving``, ``status()``, ``settings``, ``update_settings()``, 
 
 from __future__ import annotations
 
+import collections
 import logging
+import time
 from collections.abc import Mapping, Sequence
 from enum import StrEnum
 from typing import Any
@@ -38,6 +40,13 @@ log = logging.getLogger(__name__)
 HOME_JOINT_TOLERANCE_RAD = 0.02  # about 1 degree on any joint
 HOME_TOOL_TOLERANCE_M = 0.01
 DISPLACED_NOTICE = "the arm is away from home: the first motion backs off slowly"
+
+# A watchdog halt of an arm at rest (no step, no motion, joints still) halted nothing: the runtime
+# enables the arm again and says so, instead of a fault that needs a caregiver's reset. A daemon late
+# more often than this is not merely busy, and that is a fault again.
+AT_REST_RECOVERIES_MAX = 3
+AT_REST_RECOVERY_WINDOW_S = 60.0
+AT_REST_SPEED_RAD_S = 0.01
 
 
 class Runtime:
@@ -72,6 +81,8 @@ class Runtime:
         self.fault_message = ""
         self.estop_source = ""
         self.halt_expected = True  # the runtime halted the arm itself (or has not enabled it yet)
+        self.at_rest_recoveries = 0
+        self._recent_recoveries: collections.deque[float] = collections.deque()  # wall times
         self.loop = ControlLoop(
             driver, config, bus, self.timers, lockstep=lockstep, after_tick=self._after_tick
         )
@@ -257,5 +268,46 @@ class Runtime:
         except Exception as err:  # a driver that cannot even say why
             detail = str(err)
         reason = str(error) if error is not None and not isinstance(error, DriverHalted) else detail
+        if (error is None or isinstance(error, DriverHalted)) and await self._recover_at_rest(detail):
+            return
         self.supervisor.cancel_step()
         await self.supervisor.fault(SafetyFault(f"the driver stopped the arm: {reason or 'halted'}"))
+
+    def _at_rest(self) -> bool:
+        """No step holds the machine, nothing is commanded, and the joints are still."""
+        if self.state in self.table.busy or self.loop.motion is not None:
+            return False
+        try:
+            speed = float(np.max(np.abs(self.driver.arm.joint_state().velocities), initial=0.0))
+        except DriverError:
+            return False
+        return speed <= AT_REST_SPEED_RAD_S
+
+    async def _recover_at_rest(self, detail: str) -> bool:
+        """The daemon was late with its heartbeat while the arm stood still (the computer was busy: a
+        browser starting, a long recognition). The halt stopped nothing; enable the arm again and
+        publish why. True if recovered; False leaves the halt to be a fault."""
+        if not detail.startswith("watchdog:") or not self._at_rest():
+            return False
+        now = time.monotonic()
+        while self._recent_recoveries and now - self._recent_recoveries[0] > AT_REST_RECOVERY_WINDOW_S:
+            self._recent_recoveries.popleft()
+        if len(self._recent_recoveries) >= AT_REST_RECOVERIES_MAX:
+            return False
+        try:
+            await self.driver.arm.enable()
+        except DriverError as err:
+            log.warning("could not enable the arm again after a watchdog halt at rest: %s", err)
+            return False
+        self._recent_recoveries.append(now)
+        self.at_rest_recoveries += 1
+        message = f"the arm stood still when the driver's {detail}; it is enabled again"
+        log.warning("%s (%d in %.0f s)", message, len(self._recent_recoveries), AT_REST_RECOVERY_WINDOW_S)
+        self.bus.publish(
+            EventKind.FAULT,
+            code="watchdog_at_rest",
+            message=message,
+            state=self.state.value,
+            meal_id=self.supervisor.active.run_id(),
+        )
+        return True

@@ -83,7 +83,7 @@ def status(rt: Runtime) -> dict[str, Any]:
             "arm": rt.driver.arm.health().status.value,
             "cameras": {name: cam.health().status.value for name, cam in rt.driver.cameras.items()},
             "scene_camera_frozen": rt.perception.scene_frozen,
-            "loop": rt.loop.loop_health(),
+            "loop": {**rt.loop.loop_health(), "watchdog_recoveries_at_rest": rt.at_rest_recoveries},
         },
         "ticks": rt.loop.tick_count,
     }
