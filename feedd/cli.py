@@ -158,6 +158,7 @@ def _summary(
     true_g = [b["true_grams"] for b in taken if b.get("true_grams") is not None]
     est_g = [b["estimated_grams"] for b in taken if b.get("estimated_grams") is not None]
     path = sum(b.get("path_length_m", 0.0) for b in bites)
+    contacts = [b["max_contact_n"] for b in bites if b.get("max_contact_n") is not None]
     return {
         "food": meal.summary.food if meal is not None else config.driver.settings.get("food", "rice"),
         "seed": config.driver.seed,
@@ -176,6 +177,7 @@ def _summary(
         "distance_to_mouth_setting_m": config.meal.distance_to_mouth_m,
         "mouth_estimate_error_mean_m": round(statistics.mean(tracking), 4) if tracking else None,
         "mouth_estimate_error_max_m": round(max(tracking), 4) if tracking else None,
+        "max_contact_n": max(contacts) if contacts else None,  # on the person, the meal's worst bite
         "spoon_path_m": round(path, 3),
         "grams_per_metre": round(sum(true_g) / path, 2) if path > 0 and true_g else None,
         "sim_time_s": round(sim_s, 2),
@@ -201,6 +203,7 @@ def _summary(
                 "portion_note": b.get("portion_note") or None,
                 "mouth_error_m": b.get("mouth_error_m"),
                 "estimate_error_m": b.get("estimate_error_m"),
+                "max_contact_n": b.get("max_contact_n"),
             }
             for b in bites
         ],
@@ -228,6 +231,8 @@ def _print_summary(summary: dict[str, Any]) -> None:
         f"max {cm(summary['mouth_estimate_error_max_m'])}"
     )
     print(f"  spoon path       {summary['spoon_path_m']} m ({summary['grams_per_metre']} g/m)")
+    force = summary["max_contact_n"]
+    print(f"  on the person    {'not measured' if force is None else f'{force:.2f} N'} (most contact force)")
     print(
         f"  time             {summary['sim_time_s']} s sim in {summary['wall_time_s']} s wall "
         f"(x{summary['real_time_factor']})"
@@ -534,8 +539,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--json", action="store_true", help="print the summary as JSON")
     demo.add_argument(
         "--head-motion",
-        choices=["still", "drift", "look_around", "lean_in", "nod", "turn_away"],
+        choices=["still", "drift", "look_around", "lean_in", "nod", "turn_away", "lunge"],
         default=None,
+        help="the sim person's head motion (lunge: a spasm toward the spoon as it arrives)",
     )
     demo.add_argument("--autonomy", choices=["step", "bite", "auto"], default=None)
     demo.add_argument(

@@ -275,6 +275,25 @@ class SafetyConfig(Strict):
     motion_timeout_s: float = Field(
         30.0, gt=0.0, le=300.0, description="A single motion that takes longer than this faults, s."
     )
+    contact_limit_mouth_n: float = Field(
+        1.0,
+        gt=0.0,
+        le=10.0,
+        description="N. Contact force on the person above this, with the tool near the mouth, stops the "
+        "arm and backs it off (ADA's limit at the mouth). Applies only where the driver can measure it.",
+    )
+    contact_limit_free_n: float = Field(
+        4.0,
+        gt=0.0,
+        le=20.0,
+        description="N. The same limit away from the mouth (ADA's free-space limit).",
+    )
+    contact_mouth_zone_m: float = Field(
+        0.10,
+        gt=0.0,
+        le=0.5,
+        description="m. Within this distance of the mouth estimate the mouth's contact limit applies.",
+    )
     stall_s: float = Field(3.0, gt=0.0, le=60.0, description="No progress for this long = stalled motion, s.")
 
     @model_validator(mode="after")

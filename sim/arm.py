@@ -404,7 +404,7 @@ class ArmBody:
         )
         self._gripper_pre_step(command, halted)
 
-    def post_step(self, now: float) -> None:
+    def post_step(self, now: float, person_contact_n: float | None = None) -> None:
         states = pb.getJointStates(self.body, self._joints, physicsClientId=self._client)
         n = len(self.layout.arm_joints)
         self._measured = np.array([s[0] for s in states[:n]])
@@ -413,7 +413,7 @@ class ArmBody:
         finger_speed = max(abs(s[1]) for s in states[n:])
         slots = self.slots
         with slots.lock:
-            slots.state = JointState(self._measured.copy(), self._velocity.copy(), now)
+            slots.state = JointState(self._measured.copy(), self._velocity.copy(), now, person_contact_n)
             slots.setpoint = self._setpoint.copy()
         self._now = now
         self._gripper_post_step(width, finger_speed)

@@ -1,7 +1,9 @@
 """The person across the table: a head with a photographed face, scripted head motion, the bite.
 
-The head is visual only (no collision shape): the spoon's bowl has to reach the mouth point on the
-face, and a collision would stop it 2 cm short. Head motions are seeded so runs repeat.
+The head does not collide (the spoon's bowl has to reach the mouth point on the face, and a rigid
+collision would stop it 2 cm short), but it senses: its skull has a collision shape that touches
+nothing and is queried for how deep the tool or arm is in it, read as a soft-tissue force. Head motions
+are seeded so runs repeat.
 """
 
 from __future__ import annotations
@@ -27,6 +29,11 @@ HEAD_SEMI_AXES = (0.085, 0.078, 0.11)
 HAIR_RGBA = (0.45, 0.32, 0.18, 1.0)
 TORSO_HALF_EXTENTS = (0.11, 0.20, 0.20)
 TORSO_RGBA = (0.90, 0.45, 0.15, 1.0)
+SKULL_CENTRE_HEIGHT = 0.03  # the skull ellipsoid's centre above the head frame's origin
+# The face as a spring: force = stiffness x depth of the tool in the skull. 300 N/m (0.3 N/mm) is an
+# assumed value in the range reported for indenting lips and cheeks; 1 N, ADA's limit at the mouth,
+# is then 3.3 mm deep.
+FACE_STIFFNESS_N_PER_M = 300.0
 
 
 def mouth_in_head(face: FaceTexture) -> FloatArray:
@@ -179,6 +186,35 @@ class TurningAwayHead:
         return HeadOffset(np.zeros(3), yaw=self._yaw * _bump(elapsed, self._RAMP, self._hold))
 
 
+class LungingHead:
+    """A spasm toward the spoon: when it comes within ``_TRIGGER`` of the mouth, the head jerks 6-8 cm
+    at it in 0.3 s, holds for a moment and goes back; at most once every ``_REFRACTORY`` s. A person
+    with cerebral palsy may move like this; the robot must not push into the face when they do."""
+
+    _RAMP = 0.3  # s
+    _HOLD = 0.8  # s
+    _TRIGGER = 0.06  # m, spoon to nominal mouth
+    _REFRACTORY = 10.0  # s
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        self._rng = rng
+        self._start: float | None = None
+        self._direction = np.array([-1.0, 0.0, 0.0])
+        self._distance = 0.0
+
+    def offset(self, t: float, spoon_position: FloatArray) -> HeadOffset:
+        toward = np.asarray(spoon_position, dtype=float) - world.MOUTH_NOMINAL
+        norm = float(np.linalg.norm(toward))
+        idle = self._start is None or t - self._start > self._REFRACTORY
+        if idle and 1e-6 < norm < self._TRIGGER:
+            self._start = t
+            self._direction = toward / norm
+            self._distance = float(self._rng.uniform(0.06, 0.08))
+        if self._start is None:
+            return HeadOffset(np.zeros(3))
+        return HeadOffset(self._direction * self._distance * _bump(t - self._start, self._RAMP, self._HOLD))
+
+
 def head_motion(kind: HeadMotionKind, rng: np.random.Generator) -> HeadMotion:
     if kind == "drift":
         return DriftingHead(rng)
@@ -186,13 +222,12 @@ def head_motion(kind: HeadMotionKind, rng: np.random.Generator) -> HeadMotion:
         return LookingAroundHead(rng)
     if kind == "lean_in":
         return LeaningInHead(rng)
-    # "nod" and "turn_away" are not in sim.settings.HeadMotionKind yet (that file is not this change's):
-    # compared as plain strings until they are added there.
-    name: str = kind
-    if name == "nod":
+    if kind == "nod":
         return NoddingHead(rng)
-    if name == "turn_away":
+    if kind == "turn_away":
         return TurningAwayHead(rng)
+    if kind == "lunge":
+        return LungingHead(rng)
     return StillHead()
 
 
@@ -292,10 +327,33 @@ class Person:
             indices=indices,
             normals=normals,
             rgbaColor=HAIR_RGBA,
-            visualFramePosition=[0.0, 0.0, 0.03],
+            visualFramePosition=[0.0, 0.0, SKULL_CENTRE_HEIGHT],
             physicsClientId=self._client,
         )
-        return pb.createMultiBody(0, -1, visual, useMaximalCoordinates=True, physicsClientId=self._client)
+        sensor = pb.createCollisionShape(
+            pb.GEOM_MESH,
+            vertices=vertices,
+            collisionFramePosition=[0.0, 0.0, SKULL_CENTRE_HEIGHT],
+            physicsClientId=self._client,
+        )
+        skull = pb.createMultiBody(
+            0, sensor, visual, useMaximalCoordinates=True, physicsClientId=self._client
+        )
+        # It collides with nothing; getClosestPoints still measures it (it ignores the filter).
+        pb.setCollisionFilterGroupMask(skull, -1, 0, 0, physicsClientId=self._client)
+        return skull
+
+    def contact_depth(self, bodies: tuple[int, ...]) -> float:
+        """How deep (m) the deepest of ``bodies`` is in the skull now; 0 when none touches it."""
+        deepest = 0.0
+        for body in bodies:
+            for point in pb.getClosestPoints(self._skull, body, 0.0, physicsClientId=self._client):
+                deepest = max(deepest, -float(point[8]))
+        return deepest
+
+    def contact_force(self, bodies: tuple[int, ...]) -> float:
+        """The face's push-back (N) on the deepest of ``bodies``: the skull as a soft-tissue spring."""
+        return FACE_STIFFNESS_N_PER_M * self.contact_depth(bodies)
 
     def _create_torso(self) -> None:
         visual = pb.createVisualShape(

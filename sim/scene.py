@@ -134,6 +134,10 @@ class SimWorld:
         self.clock_time = 0.0
         self.cost: StepCost | None = None
         self._tool_pose = self.arm.tool_pose()
+        # What can touch the person: the arm with its fingers, the spoon, the cup.
+        self._touching = (self.arm.body, self.arm.spoon, *(() if self.cup is None else (self.cup.body,)))
+        self._contact_peak = 0.0  # N, since the start of this advance
+        self.contact_max_n = 0.0  # N, since the world began (tests, benches)
         self.truth = self._snapshot()
         self._render_due()
 
@@ -145,6 +149,7 @@ class SimWorld:
         if not math.isfinite(dt) or dt < 0:
             raise ValueError(f"advance needs a finite dt >= 0, got {dt!r}")
         self.clock_time += dt
+        self._contact_peak = 0.0
         # Physics never runs ahead of the clock, so every stamp is <= now() (1 ns for rounding).
         while (self._steps + 1) * SUBSTEP <= self.clock_time + 1e-9:
             self._substep()
@@ -158,7 +163,10 @@ class SimWorld:
             self.cost.physics.append(time.perf_counter() - started)
         self._steps += 1
         now = self.physics_time
-        self.arm.post_step(now)
+        force = self.person.contact_force(self._touching)
+        self._contact_peak = max(self._contact_peak, force)
+        self.contact_max_n = max(self.contact_max_n, force)
+        self.arm.post_step(now, self._contact_peak)
         if self._steps % _WATCH_EVERY == 0:
             self._watch(now)
         self._render_due()

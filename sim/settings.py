@@ -18,7 +18,7 @@ ARM_DOF = 7  # the Panda's arm joints (sim/kinematics.py ARM_JOINT_NAMES); the f
 # Strict like feedd's own config: no coercion of "5" to 5, no inf or NaN, unknown keys refused.
 _STRICT = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
-HeadMotionKind = Literal["still", "drift", "look_around", "lean_in", "nod", "turn_away"]
+HeadMotionKind = Literal["still", "drift", "look_around", "lean_in", "nod", "turn_away", "lunge"]
 FoodKind = Literal["rice", "peanuts"]
 # What stands on the table besides the feeding bowl (sim/objects.py); "none" for a bare table.
 ObjectLayout = Literal["default", "none", "two_red_jars"]

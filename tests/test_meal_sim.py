@@ -206,7 +206,35 @@ async def test_a_short_meal_in_the_sim(tmp_path: Path) -> None:
         # distance_to_mouth_m (2 cm) short of the mouth, so it is within about 5 cm of it
         assert bite["estimate_error_m"] < 0.03, bite
         assert bite["mouth_error_m"] < 0.05, bite
+        assert bite["max_contact_n"] == 0.0, bite  # measured (the sim's head senses), and nothing touched
     assert summary["sim_time_s"] > 0
+
+
+async def test_a_spasm_into_the_spoon_stops_the_arm_and_backs_it_off_with_the_force_logged(
+    tmp_path: Path,
+) -> None:
+    """The head lunges 6-8 cm at the spoon as it arrives (``lunge``): past 1 N the arm stops and backs
+    off (the state's cancel: the bite is cancelled, not a latched fault), and the force is in the log."""
+    config = sim_config(
+        tmp_path,
+        settings={"head_motion": "lunge"},
+        meal={**FAST_MEAL, "spoon_threshold": 0.99},
+        watchdog_s=0.5,
+    )
+    summary = await run_demo(config, bites=1)
+    assert [f["code"] for f in summary["faults"]] == ["contact_force"], summary["faults"]
+    fault = summary["faults"][0]
+    assert fault["state"] in ("to_standoff", "approaching", "waiting_bite"), fault
+    assert "over the 1 N limit at the mouth" in fault["message"] and "backs off" in fault["message"]
+    (bite,) = summary["per_bite"]
+    assert bite["result"] == "cancelled", bite
+    # Over the limit, but the back-off kept it from the full lunge (8 cm would be tens of newtons).
+    assert 1.0 < bite["max_contact_n"] < 4.0, bite
+    with sqlite3.connect(summary["meal_log"]) as conn:
+        logged = conn.execute("select max_contact_n from bites").fetchall()
+        faults = conn.execute("select code, message from faults").fetchall()
+    assert logged == [(bite["max_contact_n"],)]
+    assert [code for code, _ in faults] == ["contact_force"] and "N on the person" in faults[0][1]
 
 
 def _bites_in(path: Path) -> int:

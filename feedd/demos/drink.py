@@ -160,6 +160,9 @@ async def _one_drink(daemon: Any, sub: Any, run_index: int) -> dict[str, Any]:
         "knocked_mm": knocked,
         "cup_on_table": None if truth is None else bool(truth.on_table),
         "tilt_deg": [s.get("tilt_deg") for s in sips],
+        "max_contact_n": max(
+            (s["max_contact_n"] for s in sips if s.get("max_contact_n") is not None), default=None
+        ),
         "faults": [f.get("code") for f in faults],
         "refused": refusals[0].get("reason") if refusals else None,
         "stopped": stopped,

@@ -28,11 +28,17 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class JointState:
-    """Arm joint angles (rad) and velocities (rad/s) of the controlled joints, at clock time ``stamp``."""
+    """Arm joint angles (rad) and velocities (rad/s) of the controlled joints, at clock time ``stamp``.
+
+    ``person_contact_n``: the largest contact force (N) between the tool or arm and the person since
+    the previous reading, when the driver can tell it apart from the tool's other contacts (the sim's
+    head senses it; a wrist force sensor alone cannot tell a lip from the food). None: not measured,
+    and the runtime's contact-force limits do not apply."""
 
     positions: FloatArray
     velocities: FloatArray
     stamp: float
+    person_contact_n: float | None = None
 
 
 @dataclass(frozen=True)

@@ -211,6 +211,9 @@ class Sip(FlowResult):
     command_id: int
     mouth_estimate: list[float] | None
     truth: dict[str, Any] = field(default_factory=dict)
+    # The largest contact force on the person since the previous sip (or the drink's start), N; None
+    # where the driver cannot measure it.
+    max_contact_n: float | None = None
 
 
 # ---------------------------------------------------------------------- perception (replaceable)
@@ -393,6 +396,7 @@ class DrinkFlow(Flow):
                 command_id=command.id if command else 0,
             )
             self.tilt_deg = 0.0
+            self.ctx.reset_contact_peak()
         if trigger in ("cancel", "face_lost", "missed") and self.run is not None:
             # a step that named its reason first (an askew grasp) keeps it
             self.run.result = (
@@ -856,7 +860,9 @@ class DrinkFlow(Flow):
             command_id=sip.command_id,
             mouth_estimate=None if mouth is None else _rounded(mouth.position),
             truth=fields,
+            max_contact_n=self.ctx.contact_peak_n(),
         )
+        self.ctx.reset_contact_peak()
         run.sips.append(result_event.as_event())
         self.ctx.publish_result(result_event)
 

@@ -174,6 +174,8 @@ class Bite(FlowResult):
     target_grams: float | None = None
     portion_stopped: bool | None = None
     portion_note: str = ""
+    # The largest contact force on the person during the bite, N; None where the driver cannot tell.
+    max_contact_n: float | None = None
 
 
 # ---------------------------------------------------------------------- ground truth (evaluation)
@@ -986,6 +988,7 @@ class FeedFlow(Flow):
         meal.last_check = None
         meal.portion = None
         self._new_bite = False
+        self.ctx.reset_contact_peak()
         if self.probe is not None:
             self.probe.bite_started()
 
@@ -1173,6 +1176,7 @@ class FeedFlow(Flow):
                 path_length_m=round(meal.bite_path_m, 4),
                 duration_s=round(self.ctx.now() - meal.bite_started, 3),
                 truth=truth,
+                max_contact_n=self.ctx.contact_peak_n(),
                 **self._result_fields(meal.portion),
             )
         )

@@ -175,6 +175,15 @@ class FlowContext:
     def publish_state(self, state: StrEnum, trigger: str) -> None:
         self._rt.publish_state(state, trigger)
 
+    def reset_contact_peak(self) -> None:
+        """A bite or sip begins: its peak contact force on the person counts from here."""
+        self._rt.contact.reset_peak()
+
+    def contact_peak_n(self) -> float | None:
+        """The largest contact force on the person since ``reset_contact_peak`` (None: not measured)."""
+        peak = self._rt.contact.peak_n
+        return None if peak is None else round(peak, 3)
+
     def report_fault(self, code: str, message: str) -> None:
         """A fault event (the machine is not stopped by it): what went wrong, in the current state."""
         self._rt.report_fault(code, message)

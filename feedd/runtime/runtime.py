@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from feedd.commands import Command, CommandKind, CommandResult
+from feedd.commands import Command, CommandKind, CommandResult, CommandSource
 from feedd.config import Config, MealSettings, parse_meal_settings
 from feedd.drivers.protocol import Driver, DriverError, DriverHalted
 from feedd.errors import MotionLocked, SafetyFault
@@ -25,6 +25,7 @@ from feedd.events import EventBus, EventKind
 from feedd.motion.limits import Workspace
 from feedd.motion.motion import Motion
 from feedd.runtime import status as status_report
+from feedd.runtime.contact import ContactMonitor
 from feedd.runtime.context import Flow, FlowContext
 from feedd.runtime.control_loop import ControlLoop
 from feedd.runtime.machine import Core, StateTable, refusal_reason
@@ -82,6 +83,7 @@ class Runtime:
         self.estop_source = ""
         self.halt_expected = True  # the runtime halted the arm itself (or has not enabled it yet)
         self.at_rest_recoveries = 0
+        self.contact = ContactMonitor(config.safety)
         self._recent_recoveries: collections.deque[float] = collections.deque()  # wall times
         self.loop = ControlLoop(
             driver, config, bus, self.timers, lockstep=lockstep, after_tick=self._after_tick
@@ -254,7 +256,32 @@ class Runtime:
 
     async def _after_tick(self, error: DriverError | None) -> None:
         await self._check_arm(error)
+        await self._check_contact()
         self.perception.poll_scene()
+
+    async def _check_contact(self) -> None:
+        """Too hard a push on the person stops the arm and backs it off (the state's cancel, which
+        always finishes its retreat), and the fault is logged with the force. Where the state has no
+        cancel: a motion under way is a retreat already and goes on; an arm standing still faults."""
+        if self.state in (Core.ESTOPPED, Core.FAULT):
+            return
+        try:
+            joints = self.driver.arm.joint_state()
+        except DriverError:
+            return  # the link: _check_arm's business
+        if joints.person_contact_n is None:
+            return
+        tool = self.kin.tool_pose(joints.positions)[:3, 3]
+        mouth, _age = self.perception.mouth_estimate()
+        trip = self.contact.observe(joints.person_contact_n, tool, None if mouth is None else mouth.position)
+        if trip is None:
+            return
+        log.warning("%s (in %s)", trip.message, self.state.value)
+        self.report_fault("contact_force", trip.message)
+        if await self.supervisor.fire("cancel", source=CommandSource.AUTO) or self.moving:
+            return
+        self.supervisor.cancel_step()
+        await self.supervisor.fault(SafetyFault(f"{trip.message}, but there is no back-off from here"))
 
     async def _check_arm(self, error: DriverError | None) -> None:
         """A halt the runtime did not ask for (the driver's watchdog, a lost link) is a fault: the
