@@ -306,6 +306,20 @@ async def test_drink_give_and_the_object_table_render_and_send(tmp_path: Path) -
             )
             assert "(64 mm)" in await tab.text_content("#tool-line")
 
+            # A push on the person the arm backed off from: said, with the force (no banner: not latched).
+            daemon.bus.publish(
+                EventKind.FAULT,
+                code="contact_force",
+                message="contact force 1.32 N on the person, over the 1 N limit at the mouth: the arm "
+                "stops and backs off",
+                state="approaching",
+                meal_id=None,
+            )
+            await tab.wait_for_function(
+                "document.getElementById('safety-line').textContent"
+                ".startsWith('Backed off: contact force 1.32 N')"
+            )
+
             daemon.bus.publish(EventKind.SIP, ml=12.0, spilled_ml=0.5, source="switch", command_id=4)
             daemon.bus.publish(
                 EventKind.HANDOVER,

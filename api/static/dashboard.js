@@ -354,6 +354,23 @@
       : Object.entries(data).filter(([, v]) => typeof v === "string").map(([k, v]) => `${k} ${v}`).join(", "));
   }
 
+  // A safety event the robot handled by itself (it backed off from a push, re-enabled an arm at rest):
+  // the latched faults have the banner, these would otherwise go unseen.
+  const SAFETY_WORDS = {
+    contact_force: "Backed off",
+    watchdog_at_rest: "Recovered",
+    face_lost: "Backed off",
+    camera_frozen: "Camera frozen",
+  };
+  function onFaultEvent(data) {
+    const message = typeof data.message === "string" ? data.message : "";
+    if (!message) return;
+    const line = $("safety-line");
+    const lead = SAFETY_WORDS[data.code] || "Safety";
+    line.textContent = `${lead}: ${message} (${new Date().toLocaleTimeString()})`;
+    line.hidden = false;
+  }
+
   // A meal the daemon found interrupted (a crash, a power cut): offered, never resumed by itself.
   function renderResumable() {
     const meal = status.resumable_meal;
@@ -903,7 +920,7 @@
       case "meal": onMeal(data); scheduleStatus(); break;
       case "perception": onPerception(data); break;
       case "settings": settings = data.settings; fillSettings(); scheduleStatus(); break;
-      case "fault": scheduleStatus(); break;
+      case "fault": onFaultEvent(data); scheduleStatus(); break;
       case "speech": scheduleStatus(); break;
       case "sip": case "handover": scheduleStatus(); scheduleResults(); break;
       case "tool": onTool(data); scheduleStatus(); break;
