@@ -30,6 +30,7 @@ from feedd.config import Config, load_config
 from feedd.errors import ConfigError
 from feedd.events import EventKind
 from feedd.flows import State
+from feedd.store.owner import MealLogInUse
 
 log = logging.getLogger("feedd")
 
@@ -614,7 +615,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args))
-    except ConfigError as err:
+    except (ConfigError, MealLogInUse) as err:
         print(err.message, file=sys.stderr)
         return 2
 

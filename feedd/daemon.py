@@ -109,12 +109,18 @@ class Daemon:
     async def start(self) -> None:
         cfg = self.config
         factory = load_driver_factory(cfg.driver.name)
-        self._driver = await factory(
-            DriverOptions(realtime=cfg.driver.realtime, seed=cfg.driver.seed, settings=cfg.driver.settings)
-        )
-        self._bus = EventBus(self._driver.clock.now)
         self.data_dir.mkdir(parents=True, exist_ok=True)
-        self._store = MealLog(self.data_dir / "meals.sqlite3")
+        # The log first: one in use by another feedd is refused before any driver is started.
+        store = MealLog(self.data_dir / "meals.sqlite3")
+        driver = cfg.driver
+        options = DriverOptions(realtime=driver.realtime, seed=driver.seed, settings=driver.settings)
+        try:
+            self._driver = await factory(options)
+        except BaseException:
+            store.close()
+            raise
+        self._store = store
+        self._bus = EventBus(self._driver.clock.now)
         self._store.attach(self._bus)
         truth = self._driver.truth
         probe = TruthProbe(truth, self._driver.arm) if truth is not None else None

@@ -2,8 +2,10 @@
 
 Crash safety: every stored event is committed by the writer thread as soon as it is dequeued (WAL,
 synchronous=FULL), so a SIGKILL loses at most what was still queued; the next open finds the meal that
-was in progress and marks it interrupted. Reads and profile writes open their own short-lived
-connection, so they are safe from any thread (the API calls them through ``asyncio.to_thread``).
+was in progress and marks it interrupted. One process records in a log at a time (feedd/store/owner.py):
+another is refused, so it cannot take a live meal for a crashed one. Reads and profile writes open their
+own short-lived connection, so they are safe from any thread (the API calls them through
+``asyncio.to_thread``).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from typing import Any
 
 from feedd.errors import FeeddError
 from feedd.events import TELEMETRY, Event, EventBus, EventKind
-from feedd.store import profiles, queries, results
+from feedd.store import owner, profiles, queries, results
 from feedd.store.ingest import QueuedEvent, mark_interrupted
 from feedd.store.records import (
     CommandRecord,
@@ -56,14 +58,19 @@ class MealLog:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._kinds = None if kinds is None else frozenset(kinds)  # None: all but telemetry
         self._wall = wall_clock
-        conn = connect(self.path, synchronous=synchronous)
+        self._owner = owner.acquire(self.path)  # before recovery: another live process's meals are not ours
         try:
-            migrate(conn)
-            self.recovered_meals: tuple[str, ...] = self._recover(conn)
-        finally:
-            conn.close()
-        self._writer = EventWriter(self.path, synchronous=synchronous)
-        self._writer.start()
+            conn = connect(self.path, synchronous=synchronous)
+            try:
+                migrate(conn)
+                self.recovered_meals: tuple[str, ...] = self._recover(conn)
+            finally:
+                conn.close()
+            self._writer = EventWriter(self.path, synchronous=synchronous)
+            self._writer.start()
+        except BaseException:
+            owner.release(self._owner)
+            raise
         self._detachers: list[Callable[[], None]] = []
         self._closed = False
 
@@ -125,7 +132,10 @@ class MealLog:
                 detach()
         self._detachers.clear()
         self._closed = True
-        self._writer.stop(timeout)
+        try:
+            self._writer.stop(timeout)
+        finally:
+            owner.release(self._owner)
 
     def __enter__(self) -> MealLog:
         return self
