@@ -116,11 +116,15 @@ async def run_demo(
     finally:
         sub.close()
         ticks = list(controller.tick_seconds)
+        contact_max = controller.contact.max_n
         await daemon.stop()
     wall = time.perf_counter() - wall0
     meal = daemon.store.get_meal(meal_id) if meal_id else None
     summary = _summary(config, bite_events, scoop_events, faults, sim_elapsed, wall, meal, daemon.store.path)
     summary["control_tick_median_ms"] = round(1e3 * statistics.median(ticks), 3) if ticks else None
+    # The most contact force on the person over the whole run, back-offs included (a cancelled bite's
+    # own figure stops where its retreat began); None where the driver cannot measure it.
+    summary["max_contact_n"] = None if contact_max is None else round(contact_max, 3)
     return summary
 
 
@@ -159,7 +163,6 @@ def _summary(
     true_g = [b["true_grams"] for b in taken if b.get("true_grams") is not None]
     est_g = [b["estimated_grams"] for b in taken if b.get("estimated_grams") is not None]
     path = sum(b.get("path_length_m", 0.0) for b in bites)
-    contacts = [b["max_contact_n"] for b in bites if b.get("max_contact_n") is not None]
     return {
         "food": meal.summary.food if meal is not None else config.driver.settings.get("food", "rice"),
         "seed": config.driver.seed,
@@ -178,7 +181,6 @@ def _summary(
         "distance_to_mouth_setting_m": config.meal.distance_to_mouth_m,
         "mouth_estimate_error_mean_m": round(statistics.mean(tracking), 4) if tracking else None,
         "mouth_estimate_error_max_m": round(max(tracking), 4) if tracking else None,
-        "max_contact_n": max(contacts) if contacts else None,  # on the person, the meal's worst bite
         "spoon_path_m": round(path, 3),
         "grams_per_metre": round(sum(true_g) / path, 2) if path > 0 and true_g else None,
         "sim_time_s": round(sim_s, 2),

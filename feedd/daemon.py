@@ -120,12 +120,22 @@ class Daemon:
             store.close()
             raise
         self._store = store
-        self._bus = EventBus(self._driver.clock.now)
+        try:
+            await self._start_on(self._driver)
+        except BaseException:
+            await self.stop()  # what was opened is closed: the driver, the log (its lock), any input
+            raise
+        log.info("feedd started: driver %s, data in %s", cfg.driver.name, self.data_dir)
+
+    async def _start_on(self, driver: Driver) -> None:
+        cfg = self.config
+        assert self._store is not None
+        self._bus = EventBus(driver.clock.now)
         self._store.attach(self._bus)
-        truth = self._driver.truth
-        probe = TruthProbe(truth, self._driver.arm) if truth is not None else None
+        truth = driver.truth
+        probe = TruthProbe(truth, driver.arm) if truth is not None else None
         self._controller = MealController(
-            self._driver,
+            driver,
             cfg,
             self._bus,
             lockstep=not cfg.driver.realtime,
@@ -143,7 +153,6 @@ class Daemon:
             self._controller.arm_watchdog()  # nothing could ask for motion before the inputs were up
         finally:
             started.set_result(None)
-        log.info("feedd started: driver %s, data in %s", cfg.driver.name, self.data_dir)
 
     @property
     def speech(self) -> SpeechInput | None:

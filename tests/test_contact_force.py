@@ -47,6 +47,14 @@ def test_a_push_trips_once_per_excursion_and_the_peak_counts_from_its_reset() ->
     assert trip is not None and trip.limit_n == 4.0 and not trip.near_mouth
 
 
+def test_while_stopped_the_peak_is_kept_and_a_push_still_on_trips_once_acting_again() -> None:
+    monitor = ContactMonitor(SAFETY)
+    assert monitor.observe(2.5, MOUTH, MOUTH, act=False) is None  # e-stopped: recorded, not acted on
+    assert monitor.peak_n == 2.5 and monitor.trips == 0
+    trip = monitor.observe(2.0, MOUTH, MOUTH)  # reset, the push is still on: it trips now
+    assert trip is not None and trip.force_n == 2.0
+
+
 @pytest.fixture
 def client() -> Iterator[int]:
     c = pb.connect(pb.DIRECT)

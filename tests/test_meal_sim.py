@@ -228,8 +228,10 @@ async def test_a_spasm_into_the_spoon_stops_the_arm_and_backs_it_off_with_the_fo
     assert "over the 1 N limit at the mouth" in fault["message"] and "backs off" in fault["message"]
     (bite,) = summary["per_bite"]
     assert bite["result"] == "cancelled", bite
-    # Over the limit, but the back-off kept it from the full lunge (8 cm would be tens of newtons).
-    assert 1.0 < bite["max_contact_n"] < 4.0, bite
+    assert bite["max_contact_n"] > 1.0, bite
+    # Over the whole run, the back-off included, the push stayed under the free-space limit: it kept
+    # the spoon from the full lunge (6-8 cm into a still spoon would be tens of newtons).
+    assert bite["max_contact_n"] <= summary["max_contact_n"] < 4.0, summary["max_contact_n"]
     with sqlite3.connect(summary["meal_log"]) as conn:
         logged = conn.execute("select max_contact_n from bites").fetchall()
         faults = conn.execute("select code, message from faults").fetchall()

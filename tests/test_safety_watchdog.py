@@ -80,6 +80,30 @@ async def test_an_idle_loop_keeps_the_watchdog_fed_and_a_frozen_one_recovers_at_
         await controller.stop()
 
 
+async def test_a_halt_of_a_motion_that_ended_in_the_stall_is_not_rest() -> None:
+    """A pause taken during the stall stops the motion before the halt is seen: the machine is then
+    in a state that is not busy with nothing commanded, but the halt stopped a moving arm."""
+    config = make_config(watchdog_s=WATCHDOG_S)
+    driver, _world = fake_driver(config)
+    controller = MealController(
+        driver, config, EventBus(driver.clock.now), lockstep=True, scoop_demo=dip_demo()
+    )
+    await controller.start()
+    try:
+        await controller.timers.sleep(0.1)
+
+        def motion_stopped_then_stall() -> None:
+            controller.loop.motion_ended_tick = controller.loop.tick_count
+            time.sleep(FREEZE_S)
+
+        asyncio.get_running_loop().call_soon(motion_stopped_then_stall)
+        await controller.timers.sleep(0.1)
+        assert controller.state is State.FAULT and "watchdog" in controller.fault_message
+        assert controller.status()["health"]["loop"]["watchdog_recoveries_at_rest"] == 0
+    finally:
+        await controller.stop()
+
+
 def fast_sim_config(data_dir: Path, *, realtime: bool = False, **sections: dict[str, Any]) -> Config:
     data = load_config(environ={}).model_dump(mode="json")
     data["driver"].update(realtime=realtime, seed=3)

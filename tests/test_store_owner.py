@@ -86,17 +86,18 @@ def test_logs_in_one_process_share_the_file_and_the_last_close_lets_it_go(tmp_pa
     first.flush()
     assert second.get_meal("m").summary.status == "open"
 
-    def other_process_opens() -> int:
+    def other_process_opens() -> str:
         code = "import sys; from pathlib import Path; from feedd.store import MealLog; "
-        code += "MealLog(Path(sys.argv[1])).close()"
-        return subprocess.run(
-            [sys.executable, "-c", code, str(path)], env=_env(), capture_output=True
-        ).returncode
+        code += "MealLog(Path(sys.argv[1])).close(); print('opened')"
+        done = subprocess.run(
+            [sys.executable, "-c", code, str(path)], env=_env(), capture_output=True, text=True
+        )
+        return done.stdout.strip() or done.stderr.strip().splitlines()[-1]
 
     first.close()
-    assert other_process_opens() != 0  # the second log still holds it
+    assert other_process_opens().startswith("feedd.store.owner.MealLogInUse: another feedd process")
     second.close()
-    assert other_process_opens() == 0
+    assert other_process_opens() == "opened"
 
 
 def test_feedd_demo_on_a_log_in_use_says_so_in_one_line_and_exits_2(

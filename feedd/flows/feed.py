@@ -174,7 +174,8 @@ class Bite(FlowResult):
     target_grams: float | None = None
     portion_stopped: bool | None = None
     portion_note: str = ""
-    # The largest contact force on the person during the bite, N; None where the driver cannot tell.
+    # The largest contact force on the person during the bite, N (for a cancelled bite, up to the
+    # moment its retreat began); None where the driver cannot tell.
     max_contact_n: float | None = None
 
 

@@ -32,8 +32,8 @@ class ContactTrip:
 
 
 def contact_limit(safety: SafetyConfig, tool: FloatArray, mouth: FloatArray | None) -> tuple[float, bool]:
-    """(limit in N, near the mouth). Without a mouth estimate the tighter, mouth limit applies: the
-    person is somewhere and the robot does not know where."""
+    """(limit in N, near the mouth). Without a (fresh) mouth estimate the tighter, mouth limit applies:
+    the person is somewhere and the robot does not know where."""
     near = mouth is None or float(np.linalg.norm(tool - mouth)) <= safety.contact_mouth_zone_m
     return (safety.contact_limit_mouth_n if near else safety.contact_limit_free_n), near
 
@@ -49,12 +49,16 @@ class ContactMonitor:
     def reset_peak(self) -> None:
         self.peak_n = None
 
-    def observe(self, force_n: float, tool: FloatArray, mouth: FloatArray | None) -> ContactTrip | None:
-        """One reading; a trip when the force has just gone over the limit."""
+    def observe(
+        self, force_n: float, tool: FloatArray, mouth: FloatArray | None, *, act: bool = True
+    ) -> ContactTrip | None:
+        """One reading; a trip when the force has just gone over the limit. ``act=False`` (the arm is
+        e-stopped or faulted) records the peaks only: the first reading over the limit once acting
+        again trips."""
         self.peak_n = force_n if self.peak_n is None else max(self.peak_n, force_n)
         self.max_n = force_n if self.max_n is None else max(self.max_n, force_n)
         limit, near = contact_limit(self._safety, tool, mouth)
-        if force_n <= limit:
+        if force_n <= limit or not act:
             self._over = False
             return None
         if self._over:

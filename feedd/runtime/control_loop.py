@@ -90,6 +90,7 @@ class ControlLoop:
         self.tick_lag_max = 0.0
         self.tick_late = 0  # ticks that woke more than one period late
         self._motion: Motion | None = None
+        self.motion_ended_tick = -(10**9)  # the tick the last motion ended or was stopped
         self._motion_done: asyncio.Future[MotionStep] | None = None
         self._holds: set[asyncio.Future[Any]] = set()
         # Set while the world stands still between advances (lockstep): work that finished off the loop
@@ -249,6 +250,8 @@ class ControlLoop:
 
     def _motion_finished(self, step: MotionStep | None, error: BaseException | None = None) -> None:
         fut = self._motion_done
+        if self._motion is not None:
+            self.motion_ended_tick = self.tick_count
         self._motion = None
         self._motion_done = None
         if fut is None or fut.done():
@@ -269,12 +272,15 @@ class ControlLoop:
         except asyncio.CancelledError:
             if self._motion is motion:
                 self._motion, self._motion_done = None, None
+                self.motion_ended_tick = self.tick_count
             raise
 
     def stop_motion(self) -> None:
         """Stop commanding: the arm holds at its measured position."""
         if self._motion_done is not None and not self._motion_done.done():
             self._motion_done.cancel()
+        if self._motion is not None:
+            self.motion_ended_tick = self.tick_count
         self._motion, self._motion_done = None, None
         if not self.driver.arm.halted:
             with contextlib.suppress(DriverError):  # halted or link lost: nothing to hold with

@@ -263,8 +263,6 @@ class Runtime:
         """Too hard a push on the person stops the arm and backs it off (the state's cancel, which
         always finishes its retreat), and the fault is logged with the force. Where the state has no
         cancel: a motion under way is a retreat already and goes on; an arm standing still faults."""
-        if self.state in (Core.ESTOPPED, Core.FAULT):
-            return
         try:
             joints = self.driver.arm.joint_state()
         except DriverError:
@@ -272,16 +270,22 @@ class Runtime:
         if joints.person_contact_n is None:
             return
         tool = self.kin.tool_pose(joints.positions)[:3, 3]
-        mouth, _age = self.perception.mouth_estimate()
-        trip = self.contact.observe(joints.person_contact_n, tool, None if mouth is None else mouth.position)
+        mouth, age = self.perception.mouth_estimate()
+        near = mouth.position if mouth is not None and age <= self.config.safety.mouth_max_age_s else None
+        # Observed in every state (the peaks stay true across a fault); a trip only while the runtime
+        # runs the arm, so a push still on after a reset trips then.
+        acting = not self.halt_expected and self.state not in (Core.ESTOPPED, Core.FAULT)
+        trip = self.contact.observe(joints.person_contact_n, tool, near, act=acting)
         if trip is None:
             return
         log.warning("%s (in %s)", trip.message, self.state.value)
         self.report_fault("contact_force", trip.message)
-        if await self.supervisor.fire("cancel", source=CommandSource.AUTO) or self.moving:
-            return
+        backed_off = await self.supervisor.fire("cancel", source=CommandSource.AUTO)
+        if self.moving or self.state in (Core.ESTOPPED, Core.FAULT):
+            return  # backing off (or a motion under way is a retreat already), or stopped anyway
         self.supervisor.cancel_step()
-        await self.supervisor.fault(SafetyFault(f"{trip.message}, but there is no back-off from here"))
+        why = "the cancel led to no back-off" if backed_off else "there is no back-off from here"
+        await self.supervisor.fault(SafetyFault(f"{trip.message}, but {why}"))
 
     async def _check_arm(self, error: DriverError | None) -> None:
         """A halt the runtime did not ask for (the driver's watchdog, a lost link) is a fault: the
@@ -301,8 +305,11 @@ class Runtime:
         await self.supervisor.fault(SafetyFault(f"the driver stopped the arm: {reason or 'halted'}"))
 
     def _at_rest(self) -> bool:
-        """No step holds the machine, nothing is commanded, and the joints are still."""
+        """No step holds the machine, no motion ran in the last two ticks (a motion the halt itself
+        ended, or one a pause stopped during the stall, is not rest), and the joints are still."""
         if self.state in self.table.busy or self.loop.motion is not None:
+            return False
+        if self.loop.tick_count - self.loop.motion_ended_tick < 2:
             return False
         try:
             speed = float(np.max(np.abs(self.driver.arm.joint_state().velocities), initial=0.0))
@@ -321,11 +328,23 @@ class Runtime:
             self._recent_recoveries.popleft()
         if len(self._recent_recoveries) >= AT_REST_RECOVERIES_MAX:
             return False
+        generation = self.router.estop_generation
         try:
             await self.driver.arm.enable()
         except DriverError as err:
             log.warning("could not enable the arm again after a watchdog halt at rest: %s", err)
             return False
+        if (
+            generation != self.router.estop_generation
+            or self.halt_expected
+            or self.state
+            in (
+                Core.ESTOPPED,
+                Core.FAULT,
+            )
+        ):
+            self.driver.arm.halt()  # an e-stop or fault came while the driver enabled: it wins
+            return True
         self._recent_recoveries.append(now)
         self.at_rest_recoveries += 1
         message = f"the arm stood still when the driver's {detail}; it is enabled again"

@@ -135,7 +135,8 @@ class MealLog:
         try:
             self._writer.stop(timeout)
         finally:
-            owner.release(self._owner)
+            if not self._writer.alive:  # a writer still committing keeps the log this process's
+                owner.release(self._owner)
 
     def __enter__(self) -> MealLog:
         return self

@@ -11,6 +11,7 @@ next start still recovers its meals.
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import os
 import threading
@@ -43,7 +44,10 @@ def acquire(log_path: Path) -> Path:
         fd = os.open(key, os.O_RDWR | os.O_CREAT, 0o644)
         try:
             fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
+        except OSError as err:
+            if err.errno not in (errno.EACCES, errno.EAGAIN):  # no locks here at all (NFS): say that
+                os.close(fd)
+                raise FeeddError(f"cannot lock {key}: {err}", code="store_failed") from err
             holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
             os.close(fd)
             raise MealLogInUse(
