@@ -137,7 +137,6 @@ class SimWorld:
         # What can touch the person: the arm with its fingers, the spoon, the cup.
         self._touching = (self.arm.body, self.arm.spoon, *(() if self.cup is None else (self.cup.body,)))
         self._contact_peak = 0.0  # N, since the start of this advance
-        self.contact_max_n = 0.0  # N, since the world began (tests, benches)
         self.truth = self._snapshot()
         self._render_due()
 
@@ -165,7 +164,6 @@ class SimWorld:
         now = self.physics_time
         force = self.person.contact_force(self._touching)
         self._contact_peak = max(self._contact_peak, force)
-        self.contact_max_n = max(self.contact_max_n, force)
         self.arm.post_step(now, self._contact_peak)
         if self._steps % _WATCH_EVERY == 0:
             self._watch(now)

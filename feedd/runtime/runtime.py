@@ -334,15 +334,8 @@ class Runtime:
         except DriverError as err:
             log.warning("could not enable the arm again after a watchdog halt at rest: %s", err)
             return False
-        if (
-            generation != self.router.estop_generation
-            or self.halt_expected
-            or self.state
-            in (
-                Core.ESTOPPED,
-                Core.FAULT,
-            )
-        ):
+        stopped = self.halt_expected or self.state in (Core.ESTOPPED, Core.FAULT)
+        if stopped or generation != self.router.estop_generation:
             self.driver.arm.halt()  # an e-stop or fault came while the driver enabled: it wins
             return True
         self._recent_recoveries.append(now)
