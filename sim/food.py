@@ -5,7 +5,10 @@ The bowl itself and the physics settings are sim/furniture.py's. Grain tuning fo
 10 solver iterations and no rolling friction. Grains touching each
 other form one simulation island that Bullet never puts to sleep on its own (some grain always
 jitters), so the food forces the bowl's grains to sleep once they have been still for a while and
-the spoon is away; the spoon wakes them by touching them. Sleeping grains cost almost nothing.
+the spoon is away; the spoon wakes them by touching them. With the setting ``freeze_far_grains``
+(off by default) it freezes them instead (static bodies that only moving bodies meet), and while the
+spoon is in the bowl freezes those far from it; the spoon thaws them as it nears them
+(FREEZE_DISTANCE below).
 
 Every world starts from the same settled pile: the grains are dropped and settled once per
 (food, count, seed) in a scratch client, and each world creates them at the settled positions.
@@ -83,7 +86,26 @@ FOOD_PROFILES: dict[str, FoodProfile] = {
 
 _SLEEP_CHECK_PERIOD = 0.25  # s of sim time
 _STILL_SPEED = 0.01  # m/s
-_STILL_CHECKS = 2  # consecutive still checks before the bowl's grains are put to sleep
+_STILL_CHECKS = 2  # consecutive still checks before the bowl's grains are frozen (or put to sleep)
+# Grains that cannot move stand still as static bodies ("frozen": mass 0, asleep, and in a collision
+# group that meets only moving bodies, so Bullet pairs them neither with each other nor with the table
+# and the bowl): a still pile at rest (550 rice grains cost 0.9 ms a physics step asleep, 0.02 frozen),
+# and while the spoon is in the bowl every grain farther than FREEZE_DISTANCE from it (its bowl and the
+# handle's first 1.2 cm: SPOON_REACH, tool frame; one island of 550 awake grains cost 9 ms a step). A
+# frozen grain thaws when the spoon comes within THAW_DISTANCE (hysteresis: no flicker) or anything
+# that moves touches it (the arm, the spoon, the cup), and all thaw when the spoon leaves the bowl, to
+# settle into the hole it left. Checks are 50 ms apart; a grain also thaws within the distance the
+# spoon moved since the last check (2.5 mm at the default 1/5-speed scoop, 8 mm at full speed).
+# bench/bench_freeze.py measures what it saves and that a scoop carries the same grams.
+FREEZE_DISTANCE = 0.015  # m
+THAW_DISTANCE = 0.008  # m
+SPOON_REACH_LOWER = np.array([-0.035, -0.02, -0.005])
+SPOON_REACH_UPPER = np.array([0.03, 0.02, 0.035])
+# Bullet's default filter: a moving body is in group 1 and meets every group; a static one (the table,
+# the bowl) is in group 2 and meets all but group 2. A frozen grain in group 4 meeting group 1 only.
+_FROZEN_GROUP, _FROZEN_MASK = 4, 1
+_MOVING_GROUP, _MOVING_MASK = 1, -1
+_FREEZE_CHECK_PERIOD = 0.05  # s of sim time
 
 
 def _grain_visual(client: int, profile: FoodProfile) -> int:
@@ -283,6 +305,12 @@ def settled_positions(
         return _settled[key].copy()
 
 
+def distance_to_box(points: FloatArray, pose: FloatArray, lower: FloatArray, upper: FloatArray) -> FloatArray:
+    """Distance of each of ``points`` from the box [lower, upper] given in the frame ``pose`` (0 inside)."""
+    local = (points - pose[:3, 3]) @ pose[:3, :3]
+    return np.asarray(np.linalg.norm(local - np.clip(local, lower, upper), axis=1))
+
+
 def food_surface_height(
     grain_positions: FloatArray, xy: FloatArray, grain_radius: float, reach: float = 0.012
 ) -> float:
@@ -314,6 +342,10 @@ class Food:
         self.grains_eaten = 0
         self._next_sleep_check = 0.0
         self._still_checks = 0
+        self._next_freeze_check = 0.0
+        self._frozen: set[int] = set()
+        self._last_spoon: FloatArray | None = None  # where the spoon was at the last check, if near
+        self.freeze = False  # SimSettings.freeze_far_grains
         self._force_sleep()
 
     @property
@@ -354,31 +386,117 @@ class Food:
         for grain in grains:
             pb.removeBody(grain, physicsClientId=self._client)
         eaten = set(grains)
+        self._frozen -= eaten
         self.grains = [g for g in self.grains if g not in eaten]
         grams = len(grains) * self.grain_grams
         self.grams_eaten += grams
         self.grains_eaten += len(grains)
         return grams
 
-    def maintain_sleep(self, now: float, tool_position: FloatArray) -> None:
-        """Put the bowl's grains to sleep once they have been still and the spoon is away."""
-        if now < self._next_sleep_check or not self.grains:
+    @property
+    def frozen(self) -> frozenset[int]:
+        """The grains standing still as static bodies now (maintain_freeze)."""
+        return frozenset(self._frozen)
+
+    def spoon_near(self, tool_position: FloatArray) -> bool:
+        """Whether the spoon is over the bowl, low enough to reach into it soon."""
+        offset = tool_position - np.asarray(self.bowl.centre)
+        return math.hypot(offset[0], offset[1]) < self.bowl.inner_radius + 0.05 and offset[2] < 0.12
+
+    def maintain_freeze(self, now: float, tool_pose: FloatArray, tools: tuple[int, ...]) -> None:
+        """Thaw the frozen grains that ``tools`` touch; while the spoon is in the bowl, freeze the still
+        grains far from it and thaw those it nears; when it leaves, thaw them all (awake, to settle
+        into the hole; maintain_sleep freezes them again once they are still)."""
+        if not self.freeze or now + 1e-9 < self._next_freeze_check or not self.grains:
+            return
+        self._next_freeze_check = now + _FREEZE_CHECK_PERIOD
+        touched = self._touched(tools)
+        thaw = touched & self._frozen
+        position = tool_pose[:3, 3]
+        near, was_near = self.spoon_near(position), self._last_spoon is not None
+        # How far the spoon may come before the next check: a grain that close thaws now.
+        travel = 0.0 if self._last_spoon is None else float(np.linalg.norm(position - self._last_spoon))
+        self._last_spoon = position.copy() if near else None
+        if not near:
+            self.thaw(sorted(self._frozen if was_near else thaw))
+            return
+        positions = self.positions()
+        distance = distance_to_box(positions, tool_pose, SPOON_REACH_LOWER, SPOON_REACH_UPPER)
+        in_bowl = self.in_bowl(positions)
+        thaw_within = THAW_DISTANCE + travel
+        freeze_beyond = max(FREEZE_DISTANCE, thaw_within)
+        for grain, d, inside in zip(self.grains, distance, in_bowl, strict=True):
+            if grain in self._frozen:
+                if d < thaw_within:
+                    thaw.add(grain)
+            elif inside and d > freeze_beyond and grain not in touched and self._still(grain):
+                self._freeze(grain)
+        self.thaw(sorted(thaw))
+
+    def _touched(self, tools: tuple[int, ...]) -> set[int]:
+        """The bodies that ``tools`` touch now."""
+        touched: set[int] = set()
+        for tool in tools:
+            contacts = pb.getContactPoints(bodyA=tool, physicsClientId=self._client)
+            touched.update(point[2] for point in contacts)
+        return touched
+
+    def _still(self, grain: int) -> bool:
+        velocity = pb.getBaseVelocity(grain, physicsClientId=self._client)[0]
+        return math.hypot(*velocity) < _STILL_SPEED
+
+    def _freeze(self, grain: int) -> None:
+        client = self._client
+        pb.resetBaseVelocity(grain, [0, 0, 0], [0, 0, 0], physicsClientId=client)
+        pb.changeDynamics(grain, -1, mass=0.0, physicsClientId=client)
+        pb.changeDynamics(grain, -1, activationState=pb.ACTIVATION_STATE_SLEEP, physicsClientId=client)
+        pb.setCollisionFilterGroupMask(grain, -1, _FROZEN_GROUP, _FROZEN_MASK, physicsClientId=client)
+        self._frozen.add(grain)
+
+    def thaw(self, grains: list[int]) -> None:
+        """Give frozen ``grains`` back their mass, awake (any others are left as they are)."""
+        client = self._client
+        for grain in grains:
+            if grain not in self._frozen:
+                continue
+            pb.setCollisionFilterGroupMask(grain, -1, _MOVING_GROUP, _MOVING_MASK, physicsClientId=client)
+            pb.changeDynamics(grain, -1, mass=self.profile.grain_mass, physicsClientId=client)
+            pb.changeDynamics(grain, -1, activationState=pb.ACTIVATION_STATE_WAKE_UP, physicsClientId=client)
+            self._frozen.discard(grain)
+
+    def maintain_sleep(self, now: float, tool_position: FloatArray, tools: tuple[int, ...] = ()) -> None:
+        """Put the bowl's grains to sleep (frozen, with ``freeze``, but none that ``tools`` touch) once
+        they have been still and the spoon is away."""
+        if now + 1e-9 < self._next_sleep_check or not self.grains:
             return
         self._next_sleep_check = now + _SLEEP_CHECK_PERIOD
-        offset = tool_position - np.asarray(self.bowl.centre)
-        if math.hypot(offset[0], offset[1]) < self.bowl.inner_radius + 0.05 and offset[2] < 0.12:
+        if self.spoon_near(tool_position):
             self._still_checks = 0
             return
+        grains = [g for g in self.grains if g not in self._frozen]
+        if not grains:
+            return
+        positions = np.array(
+            [pb.getBasePositionAndOrientation(g, physicsClientId=self._client)[0] for g in grains]
+        ).reshape(-1, 3)
+        in_bowl = self.in_bowl(positions)
+        if not in_bowl.any():
+            return
         speeds = np.array(
-            [np.linalg.norm(pb.getBaseVelocity(g, physicsClientId=self._client)[0]) for g in self.grains]
+            [np.linalg.norm(pb.getBaseVelocity(g, physicsClientId=self._client)[0]) for g in grains]
         )
-        in_bowl = self.in_bowl(self.positions())
         if np.any(speeds[in_bowl] > _STILL_SPEED):
             self._still_checks = 0
             return
         self._still_checks += 1
         if self._still_checks >= _STILL_CHECKS:
-            self._force_sleep([g for g, keep in zip(self.grains, in_bowl, strict=True) if keep])
+            resting = [g for g, keep in zip(grains, in_bowl, strict=True) if keep]
+            if self.freeze:
+                touched = self._touched(tools)
+                for grain in (g for g in resting if g not in touched):
+                    self._freeze(grain)
+            else:
+                self._force_sleep(resting)
             self._still_checks = 0
 
     def _force_sleep(self, grains: list[int] | None = None) -> None:

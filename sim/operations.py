@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pybullet as pb
+from numpy.typing import NDArray
 
 from feedd.drivers.protocol import FloatArray, Frame
 from sim.cameras import CameraSpec, render
@@ -64,6 +65,15 @@ def grams_in_bowl(world: SimWorld) -> float:
 
 def grain_count(world: SimWorld) -> int:
     return len(world.food.grains)
+
+
+def grain_freeze(world: SimWorld) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """The feeding bowl's grains: (positions, masses in kg, frozen or not), for the freeze's tests."""
+    food = world.food
+    masses = [pb.getDynamicsInfo(g, -1, physicsClientId=world.client)[0] for g in food.grains]
+    frozen_now = food.frozen
+    frozen = [g in frozen_now for g in food.grains]
+    return food.positions(), np.array(masses), np.array(frozen, dtype=bool)
 
 
 def grain_grams(world: SimWorld) -> float:

@@ -115,6 +115,8 @@ class SimWorld:
         self.food = Food(self.client, profile, count, seed)
         self.objects = TableObjects(self.client, settings.objects)
         self.foods = (self.food, *self.objects.foods)  # the feeding bowl's and the other bowls' food
+        for food in self.foods:
+            food.freeze = settings.freeze_far_grains
         self.cup = Cup(self.client, ml=settings.drink_ml) if settings.cup else None
         self.arm = ArmBody(self.client, arm_slots)
         self.person = Person(self.client, head_motion(settings.head_motion, rng))
@@ -182,7 +184,8 @@ class SimWorld:
                 food.eat(food.on_spoon(self._tool_pose))
             self.bite_count += 1
         for food in self.foods:
-            food.maintain_sleep(now, spoon)
+            food.maintain_freeze(now, self._tool_pose, self._touching)
+            food.maintain_sleep(now, spoon, self._touching)
         if self.cup is not None:
             self.cup.update(now, self.person.head_pose(), self.person.mouth_position())
 

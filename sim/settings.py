@@ -78,6 +78,12 @@ class SimSettings(BaseModel):
     grain_count: int | None = Field(
         default=None, ge=0, le=2000, description="grains in the bowl; default: the food's profile"
     )
+    freeze_far_grains: bool = Field(
+        default=False,
+        description="a still pile, and while the spoon is in a bowl the grains 1.5 cm or more from it, "
+        "stand still as static bodies: a scoop about 1.2x faster, but it carries about 0.26 g more "
+        "(sim/food.py; bench/bench_freeze.py); false: every grain simulated, as the fits were made",
+    )
     head_motion: HeadMotionKind = "still"
     bite_reach: float = Field(
         default=0.035, gt=0.0, le=0.2, description="m: spoon tool point within this of the true mouth"

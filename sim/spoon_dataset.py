@@ -216,6 +216,7 @@ def lift_onto_spoon(world: SimWorld, count: int, seed: int) -> GrainLoan:
     spots = choose_spots(spoon_spots(radius), len(top), rng)
     tool = world.tool_pose()
     grains = tuple(food.grains[i] for i in top)
+    food.thaw(list(grains))
     orientations = []
     for grain, spot in zip(grains, spots, strict=True):
         orientations.append(pb.getBasePositionAndOrientation(grain, physicsClientId=world.client)[1])
@@ -229,8 +230,8 @@ def lift_onto_spoon(world: SimWorld, count: int, seed: int) -> GrainLoan:
 
 
 def put_back(world: SimWorld, loan: GrainLoan) -> None:
-    """Return lent grains to where they lay in the pile, asleep (a named operation). The pile slept while
-    they were away, so their places are still free."""
+    """Return lent grains to where they lay in the pile, asleep (a named operation). The pile stood
+    still (asleep or frozen) while they were away, so their places are still free."""
     for grain, position, orientation in zip(loan.grains, loan.positions, loan.orientations, strict=True):
         if grain not in world.food.grains:
             continue
