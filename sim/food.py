@@ -96,7 +96,8 @@ _STILL_CHECKS = 2  # consecutive still checks before the bowl's grains are froze
 # that moves touches it (the arm, the spoon, the cup), and all thaw when the spoon leaves the bowl, to
 # settle into the hole it left. Checks are 50 ms apart; a grain also thaws within the distance the
 # spoon moved since the last check (2.5 mm at the default 1/5-speed scoop, 8 mm at full speed).
-# bench/bench_freeze.py measures what it saves and that a scoop carries the same grams.
+# bench/bench_freeze.py measures what it saves and what a scoop carries: about 0.26 g more than with
+# every grain simulated (the unfrozen pile creeps), so the setting is off by default.
 FREEZE_DISTANCE = 0.015  # m
 THAW_DISTANCE = 0.008  # m
 SPOON_REACH_LOWER = np.array([-0.035, -0.02, -0.005])
@@ -352,10 +353,20 @@ class Food:
     def grain_grams(self) -> float:
         return self.profile.grain_mass * 1000.0
 
-    def positions(self) -> FloatArray:
+    def positions(self, grains: list[int] | None = None) -> FloatArray:
+        """Centres of ``grains`` (default: all of this bowl's)."""
         return np.array(
-            [pb.getBasePositionAndOrientation(g, physicsClientId=self._client)[0] for g in self.grains]
+            [
+                pb.getBasePositionAndOrientation(g, physicsClientId=self._client)[0]
+                for g in (self.grains if grains is None else grains)
+            ]
         ).reshape(-1, 3)
+
+    def _speeds(self, grains: list[int]) -> FloatArray:
+        """Linear speeds of ``grains``, m/s."""
+        return np.array(
+            [np.linalg.norm(pb.getBaseVelocity(g, physicsClientId=self._client)[0]) for g in grains]
+        )
 
     def on_spoon(self, tool_pose: FloatArray) -> list[int]:
         """Grains whose centres lie in the spoon bowl's region of the tool frame."""
@@ -442,8 +453,7 @@ class Food:
         return touched
 
     def _still(self, grain: int) -> bool:
-        velocity = pb.getBaseVelocity(grain, physicsClientId=self._client)[0]
-        return math.hypot(*velocity) < _STILL_SPEED
+        return bool(self._speeds([grain])[0] < _STILL_SPEED)
 
     def _freeze(self, grain: int) -> None:
         client = self._client
@@ -476,16 +486,10 @@ class Food:
         grains = [g for g in self.grains if g not in self._frozen]
         if not grains:
             return
-        positions = np.array(
-            [pb.getBasePositionAndOrientation(g, physicsClientId=self._client)[0] for g in grains]
-        ).reshape(-1, 3)
-        in_bowl = self.in_bowl(positions)
+        in_bowl = self.in_bowl(self.positions(grains))
         if not in_bowl.any():
             return
-        speeds = np.array(
-            [np.linalg.norm(pb.getBaseVelocity(g, physicsClientId=self._client)[0]) for g in grains]
-        )
-        if np.any(speeds[in_bowl] > _STILL_SPEED):
+        if np.any(self._speeds(grains)[in_bowl] > _STILL_SPEED):
             self._still_checks = 0
             return
         self._still_checks += 1
