@@ -43,6 +43,7 @@ class CommandSource(StrEnum):
     SPEECH = "speech"
     SWITCH = "switch"
     LSL = "lsl"
+    MOUTH = "mouth"  # the mouth held open at the spoon (feedd/inputs/mouth_open.py)
     CLI = "cli"
     AUTO = "auto"  # auto-continue timers of the controller itself
 

@@ -72,6 +72,13 @@ class PortionControl(StrEnum):
     AUTO = "auto"  # 2D or 3D by the scoop speed (Fig. 7's crossover) and whether the food is heaped
 
 
+class MouthPixel(StrEnum):
+    GOLDEN_RATIO = (
+        "golden_ratio"  # the drinking paper's face model: 1/2 of the box's width, 7/9 of its height
+    )
+    LIPS = "lips"  # the speech paper: the centroid of the lip landmarks (dlib, the lips extra)
+
+
 class ScoopPolicy(StrEnum):
     RANDOM = "random"  # uniform in the scoop rectangle (the feeding paper: more food per bite)
     FIXED = "fixed"
@@ -589,6 +596,12 @@ class VisionConfig(Strict):
     spoon: SpoonVisionConfig = SpoonVisionConfig()
     portion: PortionVisionConfig = PortionVisionConfig()
     mouth_tracker: MouthTrackerConfig = MouthTrackerConfig()
+    mouth_pixel: MouthPixel = Field(
+        MouthPixel.GOLDEN_RATIO,
+        description="Where the mouth is in the face: golden_ratio (the drinking paper: 1/2 of the face box's "
+        "width, 7/9 of its height) or lips (the speech paper: the centroid of dlib's lip landmarks; needs "
+        "pip install 'feedd[lips]', and the daemon refuses to start without it).",
+    )
     scene_rate_hz: float = Field(
         5.0, ge=0.0, le=60.0, description="Scene camera rate while tracking the mouth, Hz."
     )

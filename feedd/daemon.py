@@ -24,8 +24,8 @@ from feedd.drivers.registry import load_driver_factory
 from feedd.errors import FeeddError
 from feedd.events import EventBus
 from feedd.flows import MealController
-from feedd.flows.feed import TruthProbe
-from feedd.inputs import LslMarkerInput, SpeechInput, SwitchInput, UdpGoBitInput
+from feedd.flows.feed import FeedState, TruthProbe
+from feedd.inputs import LslMarkerInput, MouthOpenInput, SpeechInput, SwitchInput, UdpGoBitInput
 from feedd.store import MealLog
 
 log = logging.getLogger(__name__)
@@ -177,6 +177,9 @@ class Daemon:
             candidates["switch"] = SwitchInput(cfg.switch, self, bus, now, is_moving=moving)
         if cfg.lsl.enabled:
             candidates["lsl"] = LslMarkerInput(cfg.lsl, self, bus, now)
+        if cfg.mouth_open.enabled:
+            at_mouth = lambda: controller.state is FeedState.WAITING_BITE  # noqa: E731 - asked per frame
+            candidates["mouth_open"] = MouthOpenInput(cfg.mouth_open, self, bus, now, at_mouth=at_mouth)
         for name, adapter in candidates.items():
             try:
                 await adapter.start()

@@ -117,3 +117,13 @@ def add_ball(
         0, -1, shape, np.asarray(position, dtype=float).tolist(), physicsClientId=world.client
     )
     return body
+
+
+def set_mouth_open(world: SimWorld, mouth_open: bool) -> None:
+    """Open or close the person's mouth (the face's texture) from the next render on. It holds until
+    the scripted pattern ([driver.settings.mouth]) next changes its answer ("closed" never does)."""
+    world.person.set_mouth_open(mouth_open)
+
+
+def mouth_open(world: SimWorld) -> bool:
+    return world.person.mouth_open

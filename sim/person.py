@@ -20,7 +20,7 @@ from feedd.motion.rotations import matrix_to_quat
 from sim import world
 from sim.assets import FaceTexture, face_texture
 from sim.furniture import textured_quad
-from sim.settings import HeadMotionKind
+from sim.settings import HeadMotionKind, MouthSettings
 
 # Head frame: origin at the head's centre (the pivot of its turns), x = the face's normal, z up.
 FACE_FORWARD = 0.09  # the face quad's plane, in front of the centre
@@ -231,6 +231,30 @@ def head_motion(kind: HeadMotionKind, rng: np.random.Generator) -> HeadMotion:
     return StillHead()
 
 
+class MouthScript:
+    """Whether the mouth is open at each moment, from where the spoon is (MouthSettings' patterns)."""
+
+    def __init__(self, settings: MouthSettings) -> None:
+        self.settings = settings
+        self._near_since: float | None = None
+        self._spent = False  # opened (or closed on the spoon) this visit: wait for the spoon to leave
+
+    def update(self, t: float, spoon_to_mouth_m: float) -> bool:
+        s = self.settings
+        if s.pattern != "at_spoon":
+            return s.pattern == "open"
+        if spoon_to_mouth_m > s.near_m:
+            self._near_since, self._spent = None, False
+            return False
+        if spoon_to_mouth_m <= s.close_within_m:
+            self._spent = True
+        if self._spent:
+            return False
+        if self._near_since is None:
+            self._near_since = t
+        return t - self._near_since >= s.open_after_s
+
+
 class BiteWatcher:
     """Decides when the person takes the bite: spoon at the mouth and nearly still for a while.
 
@@ -291,9 +315,13 @@ def _ellipsoid_mesh(
 class Person:
     """The head and torso bodies; moves the head each substep. Physics thread only."""
 
-    def __init__(self, client: int, motion: HeadMotion) -> None:
+    def __init__(self, client: int, motion: HeadMotion, mouth: MouthScript | None = None) -> None:
         self._client = client
         self._motion = motion
+        self._mouth_script = mouth
+        self._mouth_open = False
+        self._scripted_open = False  # the script's last answer: it acts on a change only
+        self._textures: dict[bool, int] = {}  # loaded at the first change: mouth open or not -> id
         self.face = face_texture()
         self.mouth_local = mouth_in_head(self.face)
         nominal_rotation = head_rotation(world.HEAD_YAW_NOMINAL, 0.0)
@@ -306,6 +334,26 @@ class Person:
         self._skull = self._create_skull()
         self._create_torso()
         self.update(0.0, world.HOME_TOOL_POSITION)
+
+    @property
+    def mouth_open(self) -> bool:
+        return self._mouth_open
+
+    def set_mouth_open(self, mouth_open: bool) -> None:
+        """Show the face with the mouth open (the same photograph with the lips apart, sim/assets.py)
+        or closed, from the next render on."""
+        mouth_open = bool(mouth_open)
+        if mouth_open == self._mouth_open:
+            return
+        texture = self._textures.get(mouth_open)
+        if texture is None:
+            path = self.face.open_mouth_path if mouth_open else self.face.path
+            texture = pb.loadTexture(str(path), physicsClientId=self._client)
+            self._textures[mouth_open] = texture
+        pb.changeVisualShape(
+            self._face, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], physicsClientId=self._client
+        )
+        self._mouth_open = mouth_open
 
     def _create_face(self) -> int:
         w, h = self.face.width_m, self.face.height_m
@@ -388,6 +436,14 @@ class Person:
             pb.resetBasePositionAndOrientation(
                 body, self._pose[:3, 3].tolist(), quaternion, physicsClientId=self._client
             )
+        if self._mouth_script is not None:
+            spoon_to_mouth = float(np.linalg.norm(np.asarray(spoon_position) - self.mouth_position()))
+            scripted = self._mouth_script.update(t, spoon_to_mouth)
+            # Only a change of the script's answer moves the mouth: set_mouth_open (a named operation)
+            # holds until the script next changes its mind ("closed" never does).
+            if scripted != self._scripted_open:
+                self._scripted_open = scripted
+                self.set_mouth_open(scripted)
 
     def head_pose(self) -> FloatArray:
         return self._pose.copy()

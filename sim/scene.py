@@ -22,7 +22,7 @@ from sim.cup import Cup, CupTruth
 from sim.food import FOOD_PROFILES, Food
 from sim.furniture import configure_physics, create_bowl, create_table
 from sim.objects import WORKSPACE_CAMERA_EYE, WORKSPACE_CAMERA_TARGET, ObjectTruth, TableObjects
-from sim.person import BiteWatcher, Person, head_motion
+from sim.person import BiteWatcher, MouthScript, Person, head_motion
 from sim.settings import SimSettings
 
 SUBSTEP = 1.0 / world.PHYSICS_HZ
@@ -119,7 +119,7 @@ class SimWorld:
             food.freeze = settings.freeze_far_grains
         self.cup = Cup(self.client, ml=settings.drink_ml) if settings.cup else None
         self.arm = ArmBody(self.client, arm_slots)
-        self.person = Person(self.client, head_motion(settings.head_motion, rng))
+        self.person = Person(self.client, head_motion(settings.head_motion, rng), MouthScript(settings.mouth))
         self._settings_lips_on_rim = settings.lips_on_rim
         self._lips_on_rim = False
         self.bites = BiteWatcher(settings.bite_reach, settings.bite_dwell, settings.bite_still_speed)

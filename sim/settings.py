@@ -69,6 +69,33 @@ class WorkspaceCameraSettings(SceneCameraSettings):
     )
 
 
+MouthPattern = Literal["closed", "open", "at_spoon"]
+
+
+class MouthSettings(BaseModel):
+    """When the person opens the mouth (sim/person.py MouthScript): ``closed`` never by itself (only
+    the named operation sim/operations.py set_mouth_open opens it), ``open`` from the start,
+    ``at_spoon`` once the spoon has stayed within ``near_m`` of the mouth for ``open_after_s`` (a person
+    opening for the bite, or holding it open as a go command), closing when the spoon comes within
+    ``close_within_m`` (the lips close on it) or leaves, and not again until it has left."""
+
+    model_config = _STRICT
+
+    pattern: MouthPattern = "closed"
+    near_m: float = Field(
+        default=0.25, gt=0.0, le=1.0, description="m: the spoon this near the mouth counts as waiting there"
+    )
+    open_after_s: float = Field(
+        default=1.0, ge=0.0, le=60.0, description="s the spoon must wait near the mouth before it opens"
+    )
+    close_within_m: float = Field(
+        default=0.03,
+        ge=0.0,
+        le=0.2,
+        description="m: the lips close on a spoon this near the mouth (0: only when it leaves)",
+    )
+
+
 class SimSettings(BaseModel):
     """Defaults chosen for cost on 2 cores: TinyRenderer is the sim's expense (DESIGN.md)."""
 
@@ -105,6 +132,7 @@ class SimSettings(BaseModel):
         "the cup's rim is at the lips (off: the head sways on, through the cup)",
     )
     workspace_camera: WorkspaceCameraSettings = WorkspaceCameraSettings()
+    mouth: MouthSettings = MouthSettings()
     start_joints: list[float] | None = Field(
         default=None,
         min_length=ARM_DOF,

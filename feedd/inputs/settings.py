@@ -438,6 +438,55 @@ class LslConfig(BaseModel):
         return value
 
 
+class MouthOpenConfig(BaseModel):
+    """The mouth held open as a go at the mouth (feedd/inputs/mouth_open.py), for a person with no other
+    input: while the spoon waits at the mouth, lips held open for ``hold_s`` are a go there (the spoon
+    tilts in when ``meal.spoon_tilt`` is on_go, else it leaves). Needs the optional extra
+    ``pip install 'feedd[lips]'`` (dlib's lip landmarks; its model is licensed for non-commercial use)."""
+
+    model_config = _STRICT
+
+    enabled: bool = Field(
+        default=False,
+        description="Off by default: speaking or yawning at the mouth must not become a go for someone "
+        "who did not choose this input.",
+    )
+    open_ratio: float = Field(
+        default=0.27,
+        gt=0.0,
+        lt=2.0,
+        description="The lips' opening (inner-lip gap over the inner mouth width) at or above which the "
+        "mouth is open. Chosen on the sim's rendered face (closed about 0.19, open 0.37: "
+        "bench/bench_lips.py --separation); check it on the person's face from the dashboard's readings.",
+    )
+    close_ratio: float = Field(
+        default=0.23,
+        gt=0.0,
+        lt=2.0,
+        description="Below this the mouth is closed again; between the two it stays as it was, so a "
+        "wobbling reading does not open and close it frame by frame.",
+    )
+    hold_s: float = Field(
+        default=1.0,
+        gt=0.0,
+        le=30.0,
+        description="s the mouth must stay open, with the spoon at the mouth, before it counts as a go "
+        "(about 5 frames of the 5 Hz scene camera); a lost face or a closed frame starts it over.",
+    )
+    refractory_s: float = Field(
+        default=2.0,
+        ge=0.0,
+        le=300.0,
+        description="s after a go in which no other counts; the mouth must also close before the next.",
+    )
+
+    @model_validator(mode="after")
+    def _close_below_open(self) -> MouthOpenConfig:
+        if not self.close_ratio < self.open_ratio:
+            raise ValueError("close_ratio must be below open_ratio (the band between them is the hysteresis)")
+        return self
+
+
 class InputsConfig(BaseModel):
     """The ``[inputs]`` table."""
 
@@ -447,3 +496,6 @@ class InputsConfig(BaseModel):
     speech: SpeechConfig = Field(default_factory=SpeechConfig, description="Spoken commands.")
     switch: SwitchConfig = Field(default_factory=SwitchConfig, description="Assistive switches.")
     lsl: LslConfig = Field(default_factory=LslConfig, description="Lab Streaming Layer markers.")
+    mouth_open: MouthOpenConfig = Field(
+        default_factory=MouthOpenConfig, description="The mouth held open as a go at the mouth (lips)."
+    )

@@ -26,11 +26,13 @@ from typing import Any
 
 import numpy as np
 
-from feedd.config import Config
+from feedd.config import Config, MouthPixel
 from feedd.drivers.protocol import Driver, DriverError, FloatArray, Frame, KinematicModel
+from feedd.errors import FeeddError
 from feedd.events import EventBus, EventKind
 from feedd.runtime.timers import ClockTimers
 from feedd.scene.table import SceneObject, SceneTable
+from feedd.vision.lips import load_lips
 from feedd.vision.mouth import MouthEstimate, MouthFinder, MouthFinderParams
 from feedd.vision.mouth_tracker import MouthTrackerParams
 from feedd.vision.objects import Segmentation, segment_objects
@@ -83,7 +85,16 @@ class Perception:
         self.kin: KinematicModel = driver.arm.kinematics
         self._off_loop = off_loop
         self._report_fault = report_fault
-        self.mouth_finder = MouthFinder(MouthFinderParams(tracking=tracker_params(config)))
+        self.measure_lips = self._lips_for_mouth_open(config)
+        self.mouth_finder = MouthFinder(
+            MouthFinderParams(
+                tracking=tracker_params(config),
+                lips=self.measure_lips,
+                mouth_from_lips=config.vision.mouth_pixel is MouthPixel.LIPS,
+            )
+        )
+        if config.vision.mouth_pixel is MouthPixel.LIPS:
+            load_lips()  # a ConfigError naming the extra: this config cannot run without dlib
         self.scene_frozen = False
         self._scene_digest: bytes | None = None
         self._scene_still_tool: FloatArray | None = None
@@ -217,6 +228,11 @@ class Perception:
         if self._scene_repeats(digest, tool):
             return  # not fed to the tracker: its estimate ages, the approach holds, then retreats
         estimate = await self._off_loop(self.mouth_finder.update, frame)
+        lips: dict[str, float | None] = {}
+        if self.measure_lips:
+            # None without a face, or when this frame's face was an outlier (it may be someone else's).
+            found = None if estimate is None or estimate.outlier else estimate.lips
+            lips["mouth_opening"] = None if found is None else round(found.opening, 3)
         self.bus.publish(
             EventKind.PERCEPTION,
             sensor="scene",
@@ -225,7 +241,22 @@ class Perception:
             mouth=None if estimate is None else [round(float(v), 4) for v in estimate.position],
             method=None if estimate is None else estimate.method,
             frame_stamp=frame.stamp,
+            **lips,
         )
+
+    @staticmethod
+    def _lips_for_mouth_open(config: Config) -> bool:
+        """Whether to measure the lips' opening on each scene frame: for the mouth-open input, and only
+        when dlib loads (loaded now, before the robot moves: it takes about a second). Without it the
+        input itself refuses to start and says why; the mouth is still found from the face box."""
+        if not config.inputs.mouth_open.enabled:
+            return False
+        try:
+            load_lips()
+        except FeeddError as err:
+            log.warning("no lip landmarks for the mouth-open input: %s", err.message)
+            return False
+        return True
 
     def mouth_estimate(self) -> tuple[MouthEstimate | None, float]:
         """The mouth now: the latest estimate predicted along its track to this clock time (plus the

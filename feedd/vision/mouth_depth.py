@@ -153,15 +153,17 @@ def measure_mouth(
     face: FaceBox,
     offset: float | None,
     params: MouthDepthParams | None = None,
+    pixel: Pixel | None = None,
 ) -> MouthMeasurement | None:
     """The mouth of ``face`` in the optical frame, read from depth or, when occluded, from the plane.
+    ``pixel``: the mouth in the image when known (the lips' centroid), else the face box's golden ratio.
 
     With no calibrated ``offset`` a reading within ``max_offset`` of the raw plane is taken as the mouth
     (and may calibrate the offset); otherwise the raw plane stands in. None when neither the mouth nor
     the plane can be read.
     """
     params = params or MouthDepthParams()
-    pixel = mouth_pixel(face)
+    pixel = mouth_pixel(face) if pixel is None else pixel
     ray = pixel_ray(pixel, intrinsics)
     measured = robust_depth(depth, pixel, _window_radius(face, params.mouth_window_fraction))
     plane = fit_face_plane(depth, intrinsics, face, params.plane)

@@ -20,6 +20,7 @@ from feedd.drivers.protocol import FloatArray, Frame
 from feedd.errors import BadInput, SafetyFault
 from feedd.vision.face import FaceBox, FaceDetectionParams, Pixel, detect_faces, mouth_pixel, plausible_faces
 from feedd.vision.geometry import base_to_camera, camera_to_base, deproject, project
+from feedd.vision.lips import LipLandmarks, lip_landmarks
 from feedd.vision.mouth_depth import (
     MouthDepthParams,
     MouthMeasurement,
@@ -47,6 +48,12 @@ class MouthFinderParams:
     unverified_depth_confidence: float = 0.6
     # A face found by this many agreeing detector windows counts as fully confident.
     confident_neighbours: int = 20
+    # dlib's lip landmarks in each chosen face (feedd/vision/lips.py, the optional extra): for the
+    # mouth-open input, and for the mouth pixel when ``mouth_from_lips``.
+    lips: bool = False
+    # The mouth pixel as the speech paper has it, the lips' centroid, instead of the drinking paper's
+    # golden ratio of the face box (which it falls back to in a frame where the lips are not found).
+    mouth_from_lips: bool = False
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,6 +71,7 @@ class MouthEstimate:
     predicted_for: float | None = None  # clock time ``position`` was predicted to; None: the frame's
     position_std: float = 0.0  # per-axis std of ``position`` from the track (m)
     outlier: bool = False  # this frame's mouth was too far from the track: not folded in
+    lips: LipLandmarks | None = None  # this frame's lips, when the finder measures them
 
     def as_event_data(self) -> dict[str, Any]:
         return {
@@ -147,7 +155,9 @@ class MouthFinder:
             return None
         face = self._choose(faces, frame)
         offset = self.mouth_offset
-        measurement = measure_mouth(depth, frame.intrinsics, face, offset, self.params.depth)
+        lips = lip_landmarks(frame.rgb, face) if self.params.lips or self.params.mouth_from_lips else None
+        pixel = lips.centroid if lips is not None and self.params.mouth_from_lips else None
+        measurement = measure_mouth(depth, frame.intrinsics, face, offset, self.params.depth, pixel)
         if measurement is None or self._looks_like_an_occluder(measurement, frame):
             return None
         self._learn_offset(measurement)
@@ -166,6 +176,7 @@ class MouthFinder:
                 depth=float(measurement.position_in_camera[2]),
                 sequence=frame.sequence,
                 outlier=not update.accepted,
+                lips=lips,
             )
             # An outlier is reported but never becomes the estimate the spoon follows: the track holds
             # (and ages) until a frame agrees with it or with the track.
