@@ -86,3 +86,29 @@ async def test_cancel_while_tilting_retreats() -> None:
         assert math.degrees(tilt_from_level(_pose(controller)[:3, :3])) < 2.0
     finally:
         await controller.stop()
+
+
+async def test_a_go_from_the_mouth_counts_only_at_the_mouth_and_only_when_the_spoon_tilts() -> None:
+    """The mouth held open (inputs.mouth_open) must never start a motion towards the face, nor take a
+    level spoon away with the food: the feed flow checks both as it takes the go."""
+    mouth_go = Command(CommandKind.GO, CommandSource.MOUTH)
+    level, _ = await _controller(autonomy="bite", spoon_tilt="none")
+    try:
+        assert (await level.submit(Command(CommandKind.START_MEAL, CommandSource.CLI))).accepted
+        await _wait_state(level, State.IDLE)
+        refused = await level.submit(mouth_go)  # at rest, a go would serve a bite: not from the mouth
+        assert not refused.accepted and refused.code == "not_at_mouth" and level.state is State.IDLE
+        assert (await level.submit(Command(CommandKind.GO, CommandSource.CLI))).accepted
+        await _wait_state(level, State.WAITING_BITE)
+        refused = await level.submit(mouth_go)
+        assert not refused.accepted and refused.code == "spoon_does_not_tilt", refused
+        assert level.state is State.WAITING_BITE
+    finally:
+        await level.stop()
+    tilting, _ = await _controller(autonomy="bite", spoon_tilt="on_go")
+    try:
+        await _to_the_mouth(tilting)
+        taken = await tilting.submit(mouth_go)
+        assert taken.accepted and taken.state_after == State.TILTING_SPOON.value
+    finally:
+        await tilting.stop()

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import AsyncIterator, Sequence
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -128,7 +129,7 @@ def test_after_a_go_the_mouth_must_close_and_the_refractory_time_pass() -> None:
 
 
 def test_reset_forgets_the_hold_and_the_refractory_time_and_a_clock_jump_starts_over() -> None:
-    params = MouthOpenParams(open_ratio=0.3, close_ratio=0.2, hold_s=1.0, refractory_s=10.0)
+    params = MouthOpenParams(open_ratio=0.3, close_ratio=0.2, hold_s=1.0, refractory_s=10.0, max_gap_s=10.0)
     detector = MouthOpenDetector(params)
     assert _feed(detector, _frames(0.0, 1.2, 0.4)) == [pytest.approx(1.0)]
     detector.reset()
@@ -140,6 +141,26 @@ def test_reset_forgets_the_hold_and_the_refractory_time_and_a_clock_jump_starts_
     assert not fresh.update(0.6, 0.4)
     assert not fresh.update(0.4, 0.4), "the clock went back: the hold starts again at 0.4"
     assert not fresh.update(1.2, 0.4) and fresh.update(1.4, 0.4)
+
+
+def test_frames_further_apart_than_the_gap_start_the_hold_over() -> None:
+    params = MouthOpenParams(open_ratio=0.3, close_ratio=0.2, hold_s=1.0, refractory_s=0.0, max_gap_s=0.5)
+    # Open at 0 and again at 5 s: two frames are no hold of 5 s.
+    assert _feed(MouthOpenDetector(params), [(0.0, 0.4), (5.0, 0.4), (5.4, 0.4)]) == []
+    # A gap of 0.6 s in the middle of a hold starts it over at the frame after the gap.
+    readings = [*_frames(0.0, 0.6, 0.4), *_frames(1.2, 2.4, 0.4)]
+    assert _feed(MouthOpenDetector(params), readings) == [pytest.approx(2.2)]
+
+
+def test_a_mouth_kept_open_away_from_the_spoon_and_back_is_still_one_go() -> None:
+    params = MouthOpenParams(open_ratio=0.3, close_ratio=0.2, hold_s=1.0, refractory_s=2.0)
+    detector = MouthOpenDetector(params)
+    assert _feed(detector, _frames(0.0, 1.2, 0.4)) == [pytest.approx(1.0)]  # the go (the spoon tilts)
+    for stamp, opening in _frames(1.2, 4.4, 0.4):  # not at the mouth for 3.2 s, the mouth open
+        detector.elsewhere(stamp, opening)
+    assert _feed(detector, _frames(4.4, 8.0, 0.4)) == [], "kept open: no second go when it comes back"
+    detector.elsewhere(8.0, 0.1)  # it closed while the spoon was elsewhere: a new opening counts
+    assert _feed(detector, _frames(8.2, 9.6, 0.4)) == [pytest.approx(9.2)]
 
 
 def test_mouth_open_params_refuse_an_inverted_band() -> None:
@@ -286,13 +307,38 @@ async def test_open_and_closed_stay_apart_as_the_head_moves(head_motion: str) ->
         await driver.close()
     print(f"\n{head_motion}: closed {np.round(readings[False], 3)}\n  open {np.round(readings[True], 3)}")
     assert len(readings[False]) >= 8 and len(readings[True]) >= 8, "the face was lost too often"
-    # A closed mouth never reads open: no go the person did not give.
-    assert max(readings[False]) < params.open_ratio
+    # A closed mouth seldom reads open in one frame (a turned head now and then reads 0.29-0.35), and
+    # one frame is never a go: the hold needs six in a row (test_a_closed_mouth_under_head_motion...).
+    assert np.mean(np.array(readings[False]) >= params.open_ratio) <= 0.1
     # An open one mostly does. Not always: turned 40 degrees or more from the camera, or nodding
     # down, dlib now and then puts the inner lips together (readings under 0.1), which starts the
     # hold over (bench/bench_lips.py --separation has the figures).
     read_open = np.mean(np.array(readings[True]) >= params.open_ratio)
     assert read_open >= 0.5 and np.median(readings[True]) > params.open_ratio, f"{read_open:.0%} read open"
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize(("head_motion", "seed"), [("turn_away", 5), ("look_around", 6)])
+async def test_a_closed_mouth_under_head_motion_is_never_a_go(head_motion: str, seed: int) -> None:
+    """Through the mouth finder, as perception reads it: 40 frames (8 s) of a closed mouth."""
+    pytest.importorskip("dlib")
+    from feedd.vision.mouth_finder import MouthFinder, MouthFinderParams
+
+    settings = {**BARE_TABLE, "head_motion": head_motion}
+    driver = await create_driver(DriverOptions(realtime=False, seed=seed, settings=settings))
+    finder = MouthFinder(MouthFinderParams(lips=True))
+    detector = MouthOpenDetector(MouthOpenParams())
+    openings: list[float | None] = []
+    try:
+        for _ in range(40):
+            frame = await _frame(driver)
+            estimate = finder.update(frame)
+            lips = None if estimate is None or estimate.outlier else estimate.lips
+            openings.append(None if lips is None else lips.opening)
+            assert not detector.update(frame.stamp, openings[-1]), f"a go from a closed mouth: {openings}"
+    finally:
+        await driver.close()
+    assert sum(o is not None for o in openings) >= 20, "the lips were found too seldom to say anything"
 
 
 @pytest.mark.sim
@@ -329,3 +375,16 @@ async def test_the_mouth_finder_takes_the_lip_centroid_as_the_mouth_when_asked(s
         assert float(np.linalg.norm(estimate.measured_position - truth)) < 0.015
     plain = MouthFinder().update(frame)
     assert plain is not None and plain.lips is None  # nothing asked for the lips: dlib is not run
+
+
+def test_a_model_file_dlib_cannot_read_is_the_extras_error_not_a_crash(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pytest.importorskip("dlib")
+    junk = tmp_path / "models" / lips_module.MODEL_FILE
+    junk.parent.mkdir()
+    junk.write_bytes(b"version https://git-lfs.github.com/spec/v1\n")  # what an LFS checkout leaves
+    monkeypatch.setattr(lips_module, "landmark_model_path", lambda: junk)
+    with pytest.raises(ConfigError, match=r"readable shape_predictor_68_face_landmarks\.dat") as err:
+        lips_module._Dlib().load()
+    assert err.value.code == lips_module.LIPS_UNAVAILABLE

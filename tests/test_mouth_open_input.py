@@ -187,3 +187,18 @@ async def test_in_the_sim_an_open_mouth_at_the_waiting_spoon_tilts_it_in(tmp_pat
     finally:
         sub.close()
         await daemon.stop()
+
+
+async def test_a_mouth_kept_open_through_the_tilt_is_one_go_not_two(monkeypatch: pytest.MonkeyPatch) -> None:
+    rig = Rig(monkeypatch, hold_s=1.0, refractory_s=2.0)
+    await rig.input.start()
+    await rig.frames([0.40] * 6)  # held 1 s at the mouth: the go (the spoon tilts in)
+    assert len(rig.gos) == 1
+    rig.at_mouth = False  # tilting for about 3 s, the mouth still open
+    await rig.frames([0.40] * 16)
+    rig.at_mouth = True  # back in waiting_bite, the mouth never closed: that go was given already
+    await rig.frames([0.40] * 10)
+    assert len(rig.gos) == 1
+    await rig.frames([0.10] + [0.40] * 6)  # closed, then open again for 1 s: a second go (done)
+    assert len(rig.gos) == 2
+    await rig.input.stop()

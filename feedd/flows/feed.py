@@ -20,7 +20,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from feedd.commands import Command, CommandKind
+from feedd.commands import Command, CommandKind, CommandSource
 from feedd.config import Autonomy, BowlPoses, MealSettings, PortionControl, PosesConfig, SpoonTilt
 from feedd.drivers.protocol import Arm, FloatArray, Frame, GroundTruth, ToolName
 from feedd.errors import BadInput, SafetyFault
@@ -474,6 +474,8 @@ class FeedFlow(Flow):
     def prepare(self, command: Command) -> CommandKind | Outcome | None:
         kind = command.kind
         self._asked_bowl = None
+        if command.source is CommandSource.MOUTH:
+            return self._mouth_go(kind)
         if kind in (CommandKind.MORE, CommandKind.LESS):
             if self.ctx.state not in {*(spec.state for spec in STATES), *Core}:
                 return None  # another flow's state (the drink's "less" tilts the cup back): its command
@@ -1086,6 +1088,25 @@ class FeedFlow(Flow):
             await self.ctx.fire("face_lost")
         else:
             raise SafetyFault(f"approach: {step.result}")
+
+    def _mouth_go(self, kind: CommandKind) -> Outcome | None:
+        """The mouth held open (feedd/inputs/mouth_open.py) is a go only while the spoon waits at the
+        mouth, checked here, as the go is taken: the input saw the state a frame earlier. And only when
+        the spoon tilts on go: with it level, that go would take the spoon away with the food."""
+        if kind is not CommandKind.GO or self.ctx.state is not S.WAITING_BITE:
+            return (
+                False,
+                "the mouth held open is a go only while the spoon waits at the mouth",
+                "not_at_mouth",
+            )
+        if self.ctx.settings.spoon_tilt is not SpoonTilt.ON_GO:
+            return (
+                False,
+                "the open mouth's go tilts the spoon in: set meal.spoon_tilt to on_go (level, that go would "
+                "take the spoon away with the food)",
+                "spoon_does_not_tilt",
+            )
+        return None
 
     def _tilt_on_go(self) -> bool:
         return self.ctx.settings.spoon_tilt is SpoonTilt.ON_GO and not self.tilted

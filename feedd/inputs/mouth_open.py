@@ -5,8 +5,10 @@ feedd/vision/lips.py) and publishes it with the frame's mouth (``mouth_opening``
 event). This adapter reads those events. Only while the spoon waits at the mouth does an opening
 count: there a mouth held open for ``hold_s`` (with hysteresis, a lost face starting it over, and a
 refractory time) is one go, which the feed flow takes as "tilt the spoon in" (``spoon_tilt = on_go``)
-or "done" (the spoon leaves). Anywhere else the detector is reset, so a mouth open while the spoon
-comes in is not counted, and nothing this input does can start a motion towards the face.
+or, once tilted, "done" (the spoon leaves). Anywhere else the hold starts over, so a mouth open while
+the spoon comes in is not counted; and the feed flow refuses a go from the mouth in any other state,
+or while the spoon does not tilt on go (an open mouth would send the spoon away with the food), so
+nothing this input does can start a motion towards the face.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ def detector_params(config: MouthOpenConfig) -> MouthOpenParams:
         close_ratio=config.close_ratio,
         hold_s=config.hold_s,
         refractory_s=config.refractory_s,
+        max_gap_s=config.max_gap_s,
     )
 
 
@@ -88,11 +91,11 @@ class MouthOpenInput:
             return  # perception is not measuring lips (it could not load them)
         opening = event.data["mouth_opening"]
         self.last_opening = opening
+        stamp = float(event.data.get("frame_stamp", event.stamp))
         if not self._at_mouth():
-            self._detector.reset()  # only a hold at the mouth counts
+            self._detector.elsewhere(stamp, opening)  # only a hold at the mouth counts
             return
         self._health.packet()
-        stamp = float(event.data.get("frame_stamp", event.stamp))
         if self._detector.update(stamp, opening):
             task = asyncio.get_running_loop().create_task(self._go(opening))
             self._tasks.add(task)

@@ -471,13 +471,20 @@ class MouthOpenConfig(BaseModel):
         gt=0.0,
         le=30.0,
         description="s the mouth must stay open, with the spoon at the mouth, before it counts as a go "
-        "(about 5 frames of the 5 Hz scene camera); a lost face or a closed frame starts it over.",
+        "(the sixth open frame of the 5 Hz scene camera); a lost face or a closed frame starts it over.",
     )
     refractory_s: float = Field(
         default=2.0,
         ge=0.0,
         le=300.0,
         description="s after a go in which no other counts; the mouth must also close before the next.",
+    )
+    max_gap_s: float = Field(
+        default=0.5,
+        gt=0.0,
+        le=10.0,
+        description="s between two scene frames beyond which the hold starts over (frames missed or a "
+        "camera stalled: the mouth is not known to have stayed open between them).",
     )
 
     @model_validator(mode="after")

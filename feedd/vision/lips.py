@@ -147,7 +147,10 @@ class _Dlib:
         if self._module is None:
             module = _import_dlib()
             path = landmark_model_path()
-            self._predictor = module.shape_predictor(str(path))
+            try:
+                self._predictor = module.shape_predictor(str(path))
+            except RuntimeError as error:  # dlib's "Error deserializing": a truncated or foreign file
+                raise _unavailable(f"a readable {MODEL_FILE} ({path}: {error})") from error
             self._detector = module.get_frontal_face_detector()
             self._module = module
 
@@ -216,10 +219,10 @@ def detect_faces_hog(rgb: NDArray[np.uint8], upsample: int = 0) -> list[FaceBox]
 class MouthOpenParams:
     """Thresholds on ``mouth_opening``, chosen from the sim's rendered face (``bench/bench_lips.py
     --separation --seeds 1 2 3 --frames 30``, 320x240, every head motion; the tests use seed 4): closed
-    lips (her smile shows teeth) read 0.12-0.24, median 0.19, but for one frame of a turn away at 0.32;
-    the open mouth has a median of 0.37, with single frames far lower (down to 0) while the head turns
-    or nods, where dlib puts the inner lips together. The band sits between the medians, above every
-    closed frame but that one; the hold is what keeps a single frame from being a go."""
+    lips (her smile shows teeth) read 0.12-0.24, median 0.19, but now and then a single frame of a
+    turned head reads 0.29-0.35; the open mouth has a median of 0.37, with single frames far lower
+    (down to 0) while the head turns or nods, where dlib puts the inner lips together. The band sits
+    between the medians; the hold is what keeps a single frame from being a go."""
 
     # The mouth counts as open at or above this...
     open_ratio: float = 0.27
@@ -232,6 +235,9 @@ class MouthOpenParams:
     # s after a go during which no other can come; the mouth must also close (or leave the view)
     # before the next hold counts, so a mouth kept open is one go, not one every hold_s.
     refractory_s: float = 2.0
+    # s between two frames beyond which the hold starts over (2.5 frames of the 5 Hz scene camera): a
+    # hold judged from two frames 5 s apart says nothing of the seconds between them.
+    max_gap_s: float = 0.5
 
     def __post_init__(self) -> None:
         if not 0.0 < self.close_ratio < self.open_ratio < 2.0:
@@ -244,6 +250,8 @@ class MouthOpenParams:
                 f"lips.hold_s must be in (0, 30] s and refractory_s in [0, 300] s, got {self.hold_s} and "
                 f"{self.refractory_s}"
             )
+        if not 0.0 < self.max_gap_s <= 10.0:
+            raise ConfigError(f"lips.max_gap_s must be in (0, 10] s, got {self.max_gap_s}")
 
 
 class MouthOpenDetector:
@@ -279,19 +287,22 @@ class MouthOpenDetector:
     def update(self, stamp: float, opening: float | None) -> bool:
         """Feed one frame; True once when the open mouth has been held for ``hold_s``. A frame with a
         stamp not after the last is the same frame again (ignored); an earlier one means the clock
-        jumped back, which starts over."""
+        jumped back, which starts over. Frames further apart than ``max_gap_s`` (missed, or a camera
+        that stalled) start the hold over: it is not known to have lasted through the gap."""
+        p = self.params
         if self._last_stamp is not None:
             if stamp == self._last_stamp:
                 return False
             if stamp < self._last_stamp:
                 self.reset()
+            elif stamp - self._last_stamp > p.max_gap_s + _STAMP_SLACK_S:
+                self._restart_hold()
         self._last_stamp = stamp
-        p = self.params
         if opening is None or not np.isfinite(opening):
-            self._close()
+            self._restart_hold()  # no face: the hold starts over (but only a closed mouth re-arms)
             return False
-        if self._open and opening < p.close_ratio:
-            self._close()
+        if opening < p.close_ratio:
+            self._closed()
         elif not self._open and opening >= p.open_ratio:
             self._open = True
             self._open_since = stamp
@@ -306,7 +317,19 @@ class MouthOpenDetector:
         self._refractory_until = stamp + p.refractory_s
         return True
 
-    def _close(self) -> None:
+    def elsewhere(self, stamp: float, opening: float | None) -> None:
+        """A frame while an opening does not count (the spoon is not at the mouth): the hold starts over,
+        but a go's rules stay: only a closed reading re-arms, and the refractory time runs on. So a
+        mouth kept open through a tilt and back is still the one go it was."""
+        self._restart_hold()
+        self._last_stamp = stamp
+        if opening is not None and np.isfinite(opening) and opening < self.params.close_ratio:
+            self._armed = True
+
+    def _restart_hold(self) -> None:
         self._open = False
         self._open_since = None
+
+    def _closed(self) -> None:
+        self._restart_hold()
         self._armed = True

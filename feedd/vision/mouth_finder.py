@@ -9,6 +9,7 @@ mouth. ``latest`` is the estimate as of its frame.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import threading
 from dataclasses import dataclass, field
 from typing import Any
@@ -17,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from feedd.drivers.protocol import FloatArray, Frame
-from feedd.errors import BadInput, SafetyFault
+from feedd.errors import BadInput, FeeddError, SafetyFault
 from feedd.vision.face import FaceBox, FaceDetectionParams, Pixel, detect_faces, mouth_pixel, plausible_faces
 from feedd.vision.geometry import base_to_camera, camera_to_base, deproject, project
 from feedd.vision.lips import LipLandmarks, lip_landmarks
@@ -30,6 +31,8 @@ from feedd.vision.mouth_depth import (
     mouth_offset,
 )
 from feedd.vision.mouth_tracker import MouthTracker, MouthTrackerParams
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -101,6 +104,7 @@ class MouthFinder:
         self._offset = mouth_offset
         self._offset_fixed = mouth_offset is not None
         self._offset_samples: list[float] = []
+        self._lips_failed = False  # logged once
 
     @property
     def mouth_offset(self) -> float | None:
@@ -155,7 +159,7 @@ class MouthFinder:
             return None
         face = self._choose(faces, frame)
         offset = self.mouth_offset
-        lips = lip_landmarks(frame.rgb, face) if self.params.lips or self.params.mouth_from_lips else None
+        lips = self._lips(frame, face) if self.params.lips or self.params.mouth_from_lips else None
         pixel = lips.centroid if lips is not None and self.params.mouth_from_lips else None
         measurement = measure_mouth(depth, frame.intrinsics, face, offset, self.params.depth, pixel)
         if measurement is None or self._looks_like_an_occluder(measurement, frame):
@@ -183,6 +187,17 @@ class MouthFinder:
             if update.accepted and (self._latest is None or estimate.stamp >= self._latest.stamp):
                 self._latest = estimate
         return estimate
+
+    def _lips(self, frame: Frame, face: FaceBox) -> LipLandmarks | None:
+        """The lips in ``face``; None, logged once, when dlib fails on a frame: the optional lips must
+        never cost the mouth itself (it falls back to the face box's golden ratio)."""
+        try:
+            return lip_landmarks(frame.rgb, face)
+        except (FeeddError, RuntimeError) as err:
+            if not self._lips_failed:
+                log.error("lip landmarks failed, the mouth is found from the face box: %s", err)
+                self._lips_failed = True
+            return None
 
     def latest(self, now: float, max_age: float | None = None) -> tuple[MouthEstimate, float] | None:
         """The newest estimate and its age (s) at clock time ``now``; None if none or older than max_age."""
