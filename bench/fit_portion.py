@@ -4,14 +4,11 @@
                                           [--save trials.json | --load trials.json] [--write]
 
 The paper's procedure (Sec. 5): scoop at Eq. 3's constant speed V, stop when the estimate passes a
-threshold, lift, weigh; f is the curve from the measure at the stop to the grams weighed. Here each
-scoop is the demonstrated scoop (feedd/data/scoop_demo.json) re-timed to V (feedd.motion.scoop's
-``constant_speed_demo``, as the feed flow does), followed with the sim's IK at 60 Hz with the spoon
-camera's RGB-D at the flow's portion rate. Every frame gets both measures (2D food area, 3D food
-volume against pcd_init of the empty spoon); half the scoops stop on an area threshold and half on a
-volume threshold, each drawn uniformly up to what a whole scoop reached. A stopped scoop lifts as the
-flow lifts it (``lift_after_stop``), then the true grams on the spoon are read above the bowl and the
-spoon is tipped out over the bowl. Scoops that ran to their end without reaching the threshold are
+threshold, lift, weigh; f is the curve from the measure at the stop to the grams weighed. Each scoop
+is a trial of sim/portion_trials.py (the demonstrated scoop made a level drag and re-timed to V, as
+the feed flow does; both measures every frame; the flow's lift after a stop; the sim's true grams).
+Half the scoops stop on an area threshold and half on a volume threshold, each drawn uniformly up to
+what a whole scoop reached. Scoops that ran to their end without reaching the threshold are
 reported and left out of the fit (they are the flow's "ended short").
 
 Both measures at every stop go into both fits (the volume at an area-triggered stop is still a volume
@@ -28,7 +25,7 @@ import json
 import math
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -36,51 +33,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from feedd.config import load_config
-from feedd.drivers.protocol import Driver, DriverOptions, Frame
 from feedd.errors import BadInput
-from feedd.motion.rotations import pose_matrix
-from feedd.motion.scoop import (
-    ScoopReplay,
-    StoppableScoopGoal,
-    collection_window,
-    constant_speed_demo,
-    level_drag_demo,
-    lift_after_stop,
-    load_scoop_demo,
-)
-from feedd.vision.portion import (
-    cylinder_in_camera,
-    empty_spoon_cloud,
-    fit_monotone,
-    food_area,
-    food_volume,
-    spoon_head_mask,
-)
+from feedd.vision.portion import fit_monotone
 from feedd.vision.portion.stored import calibration_path
-
-TICK_S = 1.0 / 60.0  # the control loop's tick
-
-
-@dataclass
-class Trial:
-    seed: int
-    index: int
-    trigger: str  # "2d" or "3d": which measure the threshold was on; "run" for a whole scoop
-    threshold: float
-    stopped: bool
-    area_px: float  # at the stop (or the largest seen, when it ran to its end)
-    volume_cm3: float
-    grams: float  # true grams on the lifted spoon above the bowl
-    stop_s: float  # s into the scoop
-
-
-async def _capture(driver: Driver, after: float) -> Frame:
-    camera = driver.cameras["spoon"]
-    while True:
-        frame = camera.latest()
-        if frame is not None and frame.stamp > after:
-            return frame
-        await driver.clock.advance(TICK_S)
+from sim.portion_trials import PortionRig, SeriesRow, Trial, describe
 
 
 async def scoops_on_seed(
@@ -90,122 +46,24 @@ async def scoops_on_seed(
     speed: float,
     rate_hz: float,
     whole_first: bool,
-    series: list[tuple[float, float, float, float, float]] | None = None,
+    series: list[SeriesRow] | None = None,
 ) -> list[Trial]:
-    from sim.driver import create_driver
-    from sim.ik import solve_pose
-    from sim.scoop_demo import move_to_pose
-    from sim.spoon_dataset import check_poses, collector_settings, hold, scoop_point, tipped
-
-    config = load_config(environ={})
-    portion = config.vision.portion
-    poses, _ = check_poses(food)
-    driver = await create_driver(DriverOptions(realtime=False, seed=seed, settings=collector_settings(food)))
-    rng = np.random.default_rng(seed)
-    demo = constant_speed_demo(level_drag_demo(load_scoop_demo()), speed)
-    kin = driver.arm.kinematics
-    camera = driver.cameras["spoon"]
     trials: list[Trial] = []
-    try:
-        await driver.arm.enable()
-        await move_to_pose(driver, poses.above_bowl, 1.5)
-        await hold(driver, 0.3)
-        camera.set_rate(rate_hz)
-        empty = await _capture(driver, driver.clock.now())
-        camera.set_rate(0.0)
-        assert empty.depth is not None, "the sim's spoon camera gives depth"
-        tool = kin.tool_pose(driver.arm.joint_state().positions)
-        camera_in_tool = np.linalg.inv(tool) @ empty.camera_pose
-        cylinder = cylinder_in_camera(
-            portion.cylinder_center_in_tool,
-            (0.0, 0.0, 1.0),
-            portion.cylinder_radius_m,
-            portion.cylinder_height_m,
-            camera_in_tool,
-        )
-        head = spoon_head_mask(empty.rgb)
-        cloud = empty_spoon_cloud(empty.depth, empty.intrinsics, cylinder)
-        armed_from, armed_until = collection_window(demo)
+    async with PortionRig(food, seed, rate_hz) as rig:
+        assert rig.head is not None
         # Thresholds are drawn between the least and the most a whole scoop showed once it was past its
         # insertion (the flow stops no scoop before that: PortionWatch.armed_from_s).
-        ranges = {"2d": (0.3 * head.tool_area_px, 0.9 * head.tool_area_px), "3d": (0.5, 6.0)}
+        ranges = {"2d": (0.3 * rig.head.tool_area_px, 0.9 * rig.head.tool_area_px), "3d": (0.5, 6.0)}
         for index in range(count):
             whole = whole_first and index == 0
             trigger = "run" if whole else ("2d" if index % 2 == 0 else "3d")
-            threshold = math.inf if whole else float(rng.uniform(*ranges[trigger]))
-            armed_areas: list[float] = []
-            armed_volumes: list[float] = []
-
-            point = scoop_point(poses, rng)
-            replay = ScoopReplay(demo, point, 1.0)
-            goal = StoppableScoopGoal(replay)
-            q = await move_to_pose(driver, pose_matrix(*replay.start_pose()), 1.5)
-            camera.set_rate(rate_hz)
-            start = driver.clock.now()
-            goal(start)
-            last_stamp = start
-            best_area = best_volume = 0.0
-            stop_area = stop_volume = math.nan
-            while not goal.finished(driver.clock.now()):
-                position, quaternion = goal(driver.clock.now())
-                q = solve_pose(kin, pose_matrix(position, quaternion), q, max_iterations=30, strict=False)
-                driver.arm.command_joints(q)
-                await driver.clock.advance(TICK_S)
-                frame = camera.latest()
-                if frame is None or frame.stamp <= last_stamp or frame.depth is None:
-                    continue
-                last_stamp = frame.stamp
-                area = float(food_area(frame.rgb, head))
-                try:
-                    volume = food_volume(frame.depth, cloud)
-                except BadInput:
-                    volume = math.nan
-                armed = armed_from <= goal.schedule_time(frame.stamp) <= armed_until
-                if armed:
-                    armed_areas.append(area)
-                    armed_volumes.append(float(np.nan_to_num(volume)))
-                best_area, best_volume = max(best_area, area), max(best_volume, np.nan_to_num(volume))
-                if series is not None and whole and driver.truth is not None:
-                    tilt = float(np.degrees(np.arccos(np.clip(kin.tool_pose(q)[2, 2], -1, 1))))
-                    series.append((frame.stamp - start, area, volume, driver.truth.grams_on_spoon(), tilt))
-                measure = area if trigger == "2d" else volume
-                if armed and not goal.stopped and measure >= threshold:
-                    goal.stop(driver.clock.now(), "threshold")
-                    stop_area, stop_volume = area, volume
-            camera.set_rate(0.0)
-            if goal.stopped:
-                tool = kin.tool_pose(driver.arm.joint_state().positions)
-                turn, rise = lift_after_stop(tool[:3, 3], demo)
-                await move_to_pose(driver, pose_matrix(*turn), 1.0)
-                await move_to_pose(driver, pose_matrix(*rise), 1.0)
-            else:
-                stop_area, stop_volume = best_area, best_volume
-            await move_to_pose(driver, poses.above_bowl, 1.0)
-            await hold(driver, 0.5)
-            grams = float(driver.truth.grams_on_spoon()) if driver.truth is not None else math.nan
-            if whole and armed_areas:
-                ranges = {
-                    "2d": (min(armed_areas), max(armed_areas)),
-                    "3d": (min(armed_volumes), max(armed_volumes)),
-                }
+            threshold = math.inf if whole else float(rig.rng.uniform(*ranges[trigger]))
+            trial = await rig.scoop(trigger, threshold, speed, series=series if whole else None)
+            if whole and math.isfinite(trial.armed_area_px[0]):
+                ranges = {"2d": trial.armed_area_px, "3d": trial.armed_volume_cm3}
                 print(f"  thresholds drawn in: {ranges}")
-            stop_s = (goal.stopped_at - start) if goal.stopped_at is not None else replay.duration
-            trial = Trial(
-                seed, index, trigger, threshold, goal.stopped, stop_area, stop_volume, grams, stop_s
-            )
             trials.append(trial)
-            print(
-                f"  seed {seed} scoop {index:2d} {trigger:3s} threshold {threshold:7.2f}: "
-                f"{'stopped' if goal.stopped else 'ran out'} at {stop_s:5.2f} s, area {stop_area:6.0f} px, "
-                f"volume {stop_volume:5.2f} cm3 -> {grams:5.2f} g",
-                flush=True,
-            )
-            await move_to_pose(driver, tipped(poses.above_bowl), 1.0)
-            await hold(driver, 0.6)
-            await move_to_pose(driver, poses.above_bowl, 1.0)
-    finally:
-        camera.set_rate(0.0)
-        await driver.close()
+            print("  " + describe(trial), flush=True)
     return trials
 
 
@@ -268,7 +126,7 @@ def main() -> None:
         trials = [Trial(**row) for row in json.loads(Path(args.load).read_text())["trials"]]
     else:
         trials = []
-        series: list[tuple[float, float, float, float, float]] | None = [] if args.series else None
+        series: list[SeriesRow] | None = [] if args.series else None
         for seed in args.seeds:
             trials += asyncio.run(
                 scoops_on_seed(

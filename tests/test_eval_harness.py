@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 import sys
 from pathlib import Path
@@ -12,10 +13,10 @@ import pytest
 from feedd import cli
 from feedd.errors import BadInput
 from feedd.eval.registry import EvalOptions, Evaluation, Report, Table, evaluations, get_evaluation
-from feedd.eval.report import command_line, write_report
+from feedd.eval.report import command_line, saved_runs, write_report
 from feedd.eval.runner import run_local, run_plan
 
-NAMES = {"s1-ablation", "s1-classifiers", "s3-drinks", "s3-occlusion"}
+NAMES = {"s1-ablation", "s1-classifiers", "s2-tables", "s3-drinks", "s3-occlusion"}
 
 
 def square_and_tag(x: int, tag: str) -> dict[str, object]:
@@ -31,7 +32,39 @@ def test_every_evaluation_is_registered_with_a_module_level_run() -> None:
     for name, evaluation in found.items():
         assert evaluation.name == name
         assert evaluation.default_runs >= 1
-        assert evaluation.run.__module__.startswith("feedd.eval.evaluations.")  # importable by a worker
+        # Importable by a worker by name: a module of the package, or one an entry point names (the sim's).
+        assert evaluation.run.__module__.startswith(("feedd.eval.evaluations.", "sim.evaluations."))
+        module = importlib.import_module(evaluation.run.__module__)
+        assert getattr(module, evaluation.run.__name__) is evaluation.run
+
+
+def test_an_entry_point_that_gives_no_evaluation_is_refused_with_where_it_came_from(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from importlib.metadata import EntryPoint
+
+    from feedd.eval import registry
+
+    group = registry.ENTRY_POINT_GROUP
+    bad = EntryPoint("broken", "feedd.errors:BadInput", group)
+    monkeypatch.setattr(
+        registry, "entry_points", lambda group: [bad] if group == registry.ENTRY_POINT_GROUP else []
+    )
+    with pytest.raises(
+        BadInput, match=r"the entry point broken = feedd\.errors:BadInput does not give an Evaluation"
+    ):
+        evaluations()
+    for point, message in (
+        (
+            EntryPoint("gone", "no_such_module:EVALUATION", group),
+            "gone = no_such_module:EVALUATION cannot be loaded",
+        ),
+        (EntryPoint("other", "sim.evaluations.s2_tables:EVALUATION", group), "under the name 'other'"),
+        (EntryPoint("s3-drinks", "feedd.eval.evaluations.s3_drinks:EVALUATION", group), "two evaluations"),
+    ):
+        monkeypatch.setattr(registry, "entry_points", lambda group, p=point: [p])
+        with pytest.raises(BadInput, match=message):
+            evaluations()
 
 
 def test_an_unknown_name_is_refused_with_the_list_of_names() -> None:
@@ -109,6 +142,13 @@ def test_runs_go_to_worker_processes_in_plan_order_and_the_page_is_written(tmp_p
     document = json.loads(raw.read_text(encoding="utf-8"))
     assert document["command"] == command_line(evaluation, options)
     assert [run["result"]["value"] for run in document["runs"]] == [16, 25, 36]
+    # --report-only: the same plan's results back from the JSON, and another plan's refused.
+    assert [r["value"] for r in saved_runs(evaluation, options, plan)] == [16, 25, 36]
+    other = EvalOptions(runs=3, seed=5, out=options.out)
+    with pytest.raises(BadInput, match="holds the runs of `feedd eval toy --runs 3 --seed 4"):
+        saved_runs(evaluation, other, evaluation.plan(other))
+    with pytest.raises(BadInput, match="no runs to report"):
+        saved_runs(evaluation, EvalOptions(runs=1, seed=1, out=tmp_path / "empty"), [])
 
 
 def test_zero_workers_run_in_this_process() -> None:

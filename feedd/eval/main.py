@@ -8,7 +8,7 @@ from pathlib import Path
 
 from feedd.errors import BadInput
 from feedd.eval.registry import EvalOptions, evaluations, get_evaluation
-from feedd.eval.report import write_report
+from feedd.eval.report import saved_runs, write_report
 from feedd.eval.runner import run_plan
 
 DEFAULT_OUT = Path("docs/results")
@@ -23,6 +23,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--workers", type=int, default=2, help="worker processes (0: in this process)")
     parser.add_argument("--ray", default=None, help="a Ray cluster's address (or FEEDD_RAY_ADDRESS)")
+    parser.add_argument(
+        "--report-only",
+        action="store_true",
+        help="make no runs: write NAME.md and NAME.png again from the runs in OUT/NAME.json (the same "
+        "--runs and --seed), e.g. after the report's code changed",
+    )
 
 
 def run_eval(args: argparse.Namespace) -> int:
@@ -40,7 +46,10 @@ def run_eval(args: argparse.Namespace) -> int:
             ray_address=args.ray,
         )
         plan = evaluation.plan(options)
-        results = run_plan(evaluation.run, plan, options.workers, options.ray_address, evaluation.name)
+        if args.report_only:
+            results = saved_runs(evaluation, options, plan)
+        else:
+            results = run_plan(evaluation.run, plan, options.workers, options.ray_address, evaluation.name)
         paths = write_report(evaluation, options, plan, results, evaluation.report(options, plan, results))
     except BadInput as err:
         print(f"feedd eval: {err.message}", file=sys.stderr)

@@ -1,8 +1,10 @@
-"""The named evaluations: every module of feedd/eval/evaluations/ that defines ``EVALUATION``.
+"""The named evaluations: every module of feedd/eval/evaluations/ that defines ``EVALUATION``, and every
+``Evaluation`` registered under the entry-point group ``feedd.evaluations``.
 
-Adding one (``s2-tables``, say) is one new module there; nothing else names it. The modules import
-their heavy parts (the daemon, the sim's driver, scikit-learn) inside their functions, so listing
-the names is cheap.
+Adding one is one new module there; nothing else names it. An evaluation that drives a simulator's
+internals (``s2-tables`` scoops with the sim's IK) lives in that simulator's package and registers by
+entry point, as drivers do, so the core never imports the sim. The modules import their heavy parts
+(the daemon, the sim's driver, scikit-learn) inside their functions, so listing the names is cheap.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import importlib
 import pkgutil
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
 
@@ -89,17 +92,39 @@ def _modules() -> list[str]:
     return sorted(m.name for m in pkgutil.iter_modules(package.__path__) if not m.name.startswith("_"))
 
 
+ENTRY_POINT_GROUP = "feedd.evaluations"
+
+
 def evaluations() -> dict[str, Evaluation]:
-    """Every registered evaluation by name."""
+    """Every registered evaluation by name. An entry point that cannot be loaded, gives no Evaluation,
+    or names it otherwise, and two evaluations of one name, are refused saying where they came from
+    (a broken plugin is a configuration problem, not a traceback)."""
     found: dict[str, Evaluation] = {}
+    origin: dict[str, str] = {}
+
+    def add(evaluation: object, where: str, name: str | None = None) -> None:
+        if not isinstance(evaluation, Evaluation):
+            raise BadInput(f"{where} does not give an Evaluation")
+        if name is not None and name != evaluation.name:
+            raise BadInput(f"{where} gives the evaluation {evaluation.name!r} under the name {name!r}")
+        if evaluation.name in found:
+            raise BadInput(
+                f"two evaluations are named {evaluation.name!r}: {origin[evaluation.name]} and {where}"
+            )
+        found[evaluation.name] = evaluation
+        origin[evaluation.name] = where
+
     for module_name in _modules():
         module = importlib.import_module(f"feedd.eval.evaluations.{module_name}")
-        evaluation = getattr(module, "EVALUATION", None)
-        if not isinstance(evaluation, Evaluation):
-            continue
-        if evaluation.name in found:
-            raise BadInput(f"two evaluations are named {evaluation.name!r}")
-        found[evaluation.name] = evaluation
+        if hasattr(module, "EVALUATION"):  # else a helper module of the package
+            add(module.EVALUATION, module.__name__)
+    for point in entry_points(group=ENTRY_POINT_GROUP):
+        where = f"the entry point {point.name} = {point.value}"
+        try:
+            loaded = point.load()
+        except Exception as err:
+            raise BadInput(f"{where} cannot be loaded: {type(err).__name__}: {err}") from None
+        add(loaded, where, point.name)
     return found
 
 

@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from feedd.errors import BadInput
 from feedd.eval.registry import EvalOptions, Evaluation, Report, RunKwargs, RunResult
 
 
@@ -63,6 +64,24 @@ def write_report(
     }
     raw.write_text(json.dumps(_jsonable(document), indent=1) + "\n", encoding="utf-8")
     return [md, png, raw]
+
+
+def saved_runs(evaluation: Evaluation, options: EvalOptions, plan: Sequence[RunKwargs]) -> list[RunResult]:
+    """The results kept in OUT/NAME.json by an earlier run of the same plan (for ``--report-only``). A
+    file of another plan (other --runs or --seed) is refused with the command that made it. The
+    results come back as the JSON holds them: a non-finite number is None there."""
+    raw = options.out / f"{evaluation.name}.json"
+    try:
+        document = json.loads(raw.read_text(encoding="utf-8"))
+        runs = document["runs"]
+        kept = [run["kwargs"] for run in runs]
+        results = [run["result"] for run in runs]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise BadInput(f"no runs to report in {raw} ({type(err).__name__}: {err}); run it first") from None
+    if kept != _jsonable(list(plan)):
+        made_by = document.get("command", "another plan")
+        raise BadInput(f"{raw} holds the runs of `{made_by}`: give the same --runs and --seed")
+    return results
 
 
 def fmt(value: float | None, digits: int = 2, unit: str = "") -> str:
