@@ -165,3 +165,30 @@ def test_a_ray_address_without_ray_installed_is_refused(monkeypatch: pytest.Monk
     monkeypatch.setenv("FEEDD_RAY_ADDRESS", "ray://head:10001")
     with pytest.raises(BadInput, match="Ray is not installed"):
         run_plan(square_and_tag, [{"x": 1, "tag": "a"}], workers=1)
+
+
+def test_each_run_is_kept_as_it_ends_and_resume_makes_only_the_rest(tmp_path: Path) -> None:
+    from feedd.eval.main import _run_with_checkpoint
+    from feedd.eval.report import Checkpoint
+
+    evaluation = _toy_evaluation()
+    options = EvalOptions(runs=3, seed=4, out=tmp_path, workers=0)
+    plan = evaluation.plan(options)
+    checkpoint = Checkpoint(evaluation, options, plan)
+    results = _run_with_checkpoint(evaluation, options, plan, resume=False)
+    assert [r["value"] for r in results] == [16, 25, 36]
+    assert sorted(checkpoint.kept()) == [0, 1, 2]  # written as each run ended
+    # A crash after two runs (one marked so it shows it was not made again), a line of another plan
+    # and a line the crash cut short: resume keeps the two and makes the third.
+    checkpoint.start(resume=False)
+    checkpoint.add(0, {"value": -1, "tag": "kept"})
+    checkpoint.add(1, {"value": float("nan"), "tag": "kept"})
+    with checkpoint.path.open("a", encoding="utf-8") as handle:
+        handle.write(
+            '{"index": 2, "kwargs": {"x": 99, "tag": "t"}, "result": {"value": 0}}\n{"index": 2, "kw'
+        )
+    resumed = _run_with_checkpoint(evaluation, options, plan, resume=True)
+    assert resumed[0]["value"] == -1 and resumed[1]["tag"] == "kept" and resumed[2]["value"] == 36
+    assert resumed[1]["value"] != resumed[1]["value"]  # NaN came back as NaN
+    # Without --resume the checkpoint starts over: everything is made again.
+    assert [r["value"] for r in _run_with_checkpoint(evaluation, options, plan, resume=False)] == [16, 25, 36]

@@ -84,6 +84,56 @@ def saved_runs(evaluation: Evaluation, options: EvalOptions, plan: Sequence[RunK
     return results
 
 
+def _plain(value: Any) -> Any:
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} is not JSON")
+
+
+class Checkpoint:
+    """OUT/NAME.partial.jsonl: each run's result as it ends, so a run cut short (a crash, a config
+    edited under its workers) loses only the runs in flight; ``--resume`` takes the kept results of the
+    same plan. Non-finite numbers stay as they were (Python's JSON writes NaN), unlike NAME.json."""
+
+    def __init__(self, evaluation: Evaluation, options: EvalOptions, plan: Sequence[RunKwargs]) -> None:
+        self.path = options.out / f"{evaluation.name}.partial.jsonl"
+        self._plan = [json.loads(json.dumps(kw, default=_plain)) for kw in plan]
+
+    def kept(self) -> dict[int, RunResult]:
+        """The results of this plan's runs kept so far, by index (a line of another plan is skipped)."""
+        found: dict[int, RunResult] = {}
+        try:
+            lines = self.path.read_text(encoding="utf-8").splitlines()
+        except FileNotFoundError:
+            return found
+        for line in lines:
+            try:
+                entry = json.loads(line)
+                index = int(entry["index"])
+            except (ValueError, KeyError, TypeError):
+                continue  # a line cut short by the crash itself
+            if 0 <= index < len(self._plan) and entry.get("kwargs") == self._plan[index]:
+                found[index] = entry["result"]
+        return found
+
+    def start(self, resume: bool) -> dict[int, RunResult]:
+        """The kept results when resuming; otherwise none, and the file starts empty."""
+        if resume:
+            return self.kept()
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.path.write_text("", encoding="utf-8")
+        return {}
+
+    def add(self, index: int, result: RunResult) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        line = json.dumps({"index": index, "kwargs": self._plan[index], "result": result}, default=_plain)
+        with self.path.open("a", encoding="utf-8") as handle:
+            handle.write(line + "\n")
+
+    def remove(self) -> None:
+        self.path.unlink(missing_ok=True)
+
+
 def fmt(value: float | None, digits: int = 2, unit: str = "") -> str:
     """A figure for a table cell: n/a for a missing one."""
     if value is None or (isinstance(value, float) and not math.isfinite(value)):

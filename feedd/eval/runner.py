@@ -26,31 +26,50 @@ def _bar(total: int, desc: str) -> Any:
     return tqdm(total=total, desc=desc, unit="run", dynamic_ncols=True)
 
 
+OnResult = Callable[[int, RunResult], None]
+
+
+def _ignore(_index: int, _result: RunResult) -> None:
+    return None
+
+
 def run_local(
-    run: Callable[..., RunResult], plan: list[RunKwargs], workers: int, desc: str = "runs"
+    run: Callable[..., RunResult],
+    plan: list[RunKwargs],
+    workers: int,
+    desc: str = "runs",
+    on_result: OnResult = _ignore,
 ) -> list[RunResult]:
     """Each run in a worker process (at most ``workers`` at once); 0 workers: in this process, one
-    after the other (for debugging). Results in the order of ``plan``."""
+    after the other (for debugging). Results in the order of ``plan``; ``on_result(i, result)`` as
+    each one ends (the checkpoint)."""
     results: list[RunResult | None] = [None] * len(plan)
     with _bar(len(plan), desc) as bar:
         if workers == 0:
             for i, kwargs in enumerate(plan):
-                results[i] = run(**kwargs)
+                results[i] = result = run(**kwargs)
+                on_result(i, result)
                 bar.update(1)
-        else:
+        elif plan:
             context = multiprocessing.get_context("forkserver")
             with ProcessPoolExecutor(max_workers=min(workers, len(plan)), mp_context=context) as pool:
                 futures: dict[Future[RunResult], int] = {
                     pool.submit(run, **kw): i for i, kw in enumerate(plan)
                 }
                 for future in as_completed(futures):
-                    results[futures[future]] = future.result()
+                    i = futures[future]
+                    results[i] = result = future.result()
+                    on_result(i, result)
                     bar.update(1)
     return [r for r in results if r is not None]
 
 
 def run_ray(
-    run: Callable[..., RunResult], plan: list[RunKwargs], address: str, desc: str = "runs"
+    run: Callable[..., RunResult],
+    plan: list[RunKwargs],
+    address: str,
+    desc: str = "runs",
+    on_result: OnResult = _ignore,
 ) -> list[RunResult]:
     """The same runs as Ray tasks on the cluster at ``address`` (``pip install 'feedd[ray]'``); every
     node needs feedd installed, as the workers import the evaluation by name."""
@@ -67,7 +86,8 @@ def run_ray(
         while waiting:
             done, waiting = ray.wait(waiting, num_returns=1)
             for ref in done:
-                results[pending[ref]] = ray.get(ref)
+                results[pending[ref]] = result = ray.get(ref)
+                on_result(pending[ref], result)
                 bar.update(1)
     return [r for r in results if r is not None]
 
@@ -82,8 +102,9 @@ def run_plan(
     workers: int,
     address: str | None = None,
     desc: str = "runs",
+    on_result: OnResult = _ignore,
 ) -> list[RunResult]:
     address = ray_address(address)
     if address:
-        return run_ray(run, plan, address, desc)
-    return run_local(run, plan, workers, desc)
+        return run_ray(run, plan, address, desc, on_result)
+    return run_local(run, plan, workers, desc, on_result)
