@@ -34,10 +34,12 @@ from feedd.motion.scoop import collection_window, constant_speed_demo, level_dra
 
 FOOD = "rice"
 SPEEDS_MPS = (0.010, 0.015, 0.030)
-# 2D: fractions of the empty spoon head's visible area; 3D: cm^3 in the cylinder. Chosen before any
-# reported run, from the range one whole scoop showed once armed (seed 21: 0-100 % of the head,
-# 4.7-12.1 cm^3, bench/fit_portion.py).
-AREA_FRACTIONS = (0.3, 0.45, 0.6, 0.75, 0.9)
+# Chosen before any reported run, by bench/fit_portion.py's rule (up to what one whole scoop showed once
+# armed, seed 21): 2D, fifths of the most of the spoon head the food covered there (1705 of 2645 px,
+# 64 %); 3D, cm^3 across its 4.7-12.1. (A first grid of 30-90 % of the head, read as if that scoop had
+# covered all of it, left three of the five 2D columns unreached at seeds 300-302: no 2D scoop covered
+# more than 56 % of the head.)
+AREA_FRACTIONS = (0.128, 0.256, 0.384, 0.512, 0.64)
 VOLUMES_CM3 = (5.0, 6.5, 8.0, 9.5, 11.0)
 MODES = ("2d", "3d")
 
