@@ -73,9 +73,7 @@ class PortionControl(StrEnum):
 
 
 class MouthPixel(StrEnum):
-    GOLDEN_RATIO = (
-        "golden_ratio"  # the drinking paper's face model: 1/2 of the box's width, 7/9 of its height
-    )
+    GOLDEN_RATIO = "golden_ratio"  # the drinking paper: 1/2 of the face box's width, 7/9 of its height
     LIPS = "lips"  # the speech paper: the centroid of the lip landmarks (dlib, the lips extra)
 
 

@@ -175,7 +175,7 @@ def test_each_run_is_kept_as_it_ends_and_resume_makes_only_the_rest(tmp_path: Pa
     options = EvalOptions(runs=3, seed=4, out=tmp_path, workers=0)
     plan = evaluation.plan(options)
     checkpoint = Checkpoint(evaluation, options, plan)
-    results = _run_with_checkpoint(evaluation, options, plan, resume=False)
+    results = _run_with_checkpoint(evaluation, plan, options, checkpoint, resume=False)
     assert [r["value"] for r in results] == [16, 25, 36]
     assert sorted(checkpoint.kept()) == [0, 1, 2]  # written as each run ended
     # A crash after two runs (one marked so it shows it was not made again), a line of another plan
@@ -187,8 +187,10 @@ def test_each_run_is_kept_as_it_ends_and_resume_makes_only_the_rest(tmp_path: Pa
         handle.write(
             '{"index": 2, "kwargs": {"x": 99, "tag": "t"}, "result": {"value": 0}}\n{"index": 2, "kw'
         )
-    resumed = _run_with_checkpoint(evaluation, options, plan, resume=True)
+    resumed = _run_with_checkpoint(evaluation, plan, options, checkpoint, resume=True)
     assert resumed[0]["value"] == -1 and resumed[1]["tag"] == "kept" and resumed[2]["value"] == 36
     assert resumed[1]["value"] != resumed[1]["value"]  # NaN came back as NaN
     # Without --resume the checkpoint starts over: everything is made again.
-    assert [r["value"] for r in _run_with_checkpoint(evaluation, options, plan, resume=False)] == [16, 25, 36]
+    assert [
+        r["value"] for r in _run_with_checkpoint(evaluation, plan, options, checkpoint, resume=False)
+    ] == [16, 25, 36]

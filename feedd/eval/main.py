@@ -38,9 +38,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _run_with_checkpoint(
-    evaluation: Evaluation, options: EvalOptions, plan: list[RunKwargs], resume: bool
+    evaluation: Evaluation, plan: list[RunKwargs], options: EvalOptions, checkpoint: Checkpoint, resume: bool
 ) -> list[RunResult]:
-    checkpoint = Checkpoint(evaluation, options, plan)
     kept = checkpoint.start(resume)
     todo = [i for i in range(len(plan)) if i not in kept]
     if kept:
@@ -72,13 +71,14 @@ def run_eval(args: argparse.Namespace) -> int:
             ray_address=args.ray,
         )
         plan = evaluation.plan(options)
+        checkpoint = Checkpoint(evaluation, options, plan)
         if args.report_only:
             results = saved_runs(evaluation, options, plan)
         else:
-            results = _run_with_checkpoint(evaluation, options, plan, resume=args.resume)
+            results = _run_with_checkpoint(evaluation, plan, options, checkpoint, resume=args.resume)
         paths = write_report(evaluation, options, plan, results, evaluation.report(options, plan, results))
         if not args.report_only:
-            Checkpoint(evaluation, options, plan).remove()  # the page and NAME.json hold them now
+            checkpoint.remove()  # the page and NAME.json hold them now
     except BadInput as err:
         print(f"feedd eval: {err.message}", file=sys.stderr)
         return 2

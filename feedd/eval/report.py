@@ -97,7 +97,7 @@ class Checkpoint:
 
     def __init__(self, evaluation: Evaluation, options: EvalOptions, plan: Sequence[RunKwargs]) -> None:
         self.path = options.out / f"{evaluation.name}.partial.jsonl"
-        self._plan = [json.loads(json.dumps(kw, default=_plain)) for kw in plan]
+        self._plan = _jsonable(list(plan))  # as saved_runs compares NAME.json's
 
     def kept(self) -> dict[int, RunResult]:
         """The results of this plan's runs kept so far, by index (a line of another plan is skipped)."""
@@ -118,14 +118,13 @@ class Checkpoint:
 
     def start(self, resume: bool) -> dict[int, RunResult]:
         """The kept results when resuming; otherwise none, and the file starts empty."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
         if resume:
             return self.kept()
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         self.path.write_text("", encoding="utf-8")
         return {}
 
     def add(self, index: int, result: RunResult) -> None:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         line = json.dumps({"index": index, "kwargs": self._plan[index], "result": result}, default=_plain)
         with self.path.open("a", encoding="utf-8") as handle:
             handle.write(line + "\n")

@@ -59,8 +59,8 @@ class MouthOpenInput:
         self.last_opening: float | None = None
 
     async def start(self) -> None:
-        """Loads dlib's model (the daemon starts inputs before the arm's watchdog); refuses to start, with
-        a ConfigError naming the extra, without dlib and its model."""
+        """Refuses to start, with a ConfigError naming the extra, without dlib and its model (perception
+        loaded them already when it could; this is where their absence is reported)."""
         if not self._config.enabled:
             self._health.set_listening(False, "disabled")
             return

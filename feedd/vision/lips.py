@@ -34,7 +34,6 @@ LIPS_UNAVAILABLE = "lips_unavailable"
 # In the 68-point scheme (iBUG 300-W): 48-59 the outer lip contour from the right corner (image left)
 # clockwise, 60-67 the inner contour, 60 and 64 its corners, 61-63 the upper inner lip, 65-67 the lower.
 LIP_FIRST, LIP_END = 48, 68
-_INNER = 60 - LIP_FIRST  # index of point 60 in the 20 lip points
 # The inner-lip pairs one above the other: (61, 67), (62, 66), (63, 65).
 _INNER_PAIRS = (
     (61 - LIP_FIRST, 67 - LIP_FIRST),
@@ -78,19 +77,6 @@ class LipLandmarks:
     def opening(self) -> float:
         """How open the mouth is: ``mouth_opening`` (inner-lip gap over the inner mouth's width)."""
         return mouth_opening(self.points)
-
-    @property
-    def width_px(self) -> float:
-        """The mouth's width between the outer lip corners (points 48 and 54)."""
-        return float(np.linalg.norm(self.points[0] - self.points[54 - LIP_FIRST]))
-
-    @property
-    def inner(self) -> NDArray[np.float64]:
-        return self.points[_INNER:]
-
-    @property
-    def outer(self) -> NDArray[np.float64]:
-        return self.points[:_INNER]
 
 
 # --- dlib, loaded once on first use ---------------------------------------------------------------
@@ -232,8 +218,8 @@ class MouthOpenParams:
     # s the mouth must stay open for a go. Long enough that speaking or a yawn's start is not one;
     # at the scene camera's 5 Hz it is 6 frames.
     hold_s: float = 1.0
-    # s after a go during which no other can come; the mouth must also close (or leave the view)
-    # before the next hold counts, so a mouth kept open is one go, not one every hold_s.
+    # s after a go during which no other can come; the mouth must also read closed before the next
+    # hold counts (a lost face does not re-arm), so a mouth kept open is one go, not one every hold_s.
     refractory_s: float = 2.0
     # s between two frames beyond which the hold starts over (2.5 frames of the 5 Hz scene camera): a
     # hold judged from two frames 5 s apart says nothing of the seconds between them.
