@@ -46,6 +46,10 @@ pytestmark = pytest.mark.sim
 
 # franky-sim's velocity reading jitters about 0.01 rad/s around the true speed (see feedd_franka.arm).
 _VELOCITY_READING_NOISE = 0.02  # rad/s
+# franky-sim and the plugin's control thread run on wall time on a shared 2-core machine: the first move
+# home (0.29 m) takes 8 s on a quiet one, 22 s beside two busy processes and over 30 s (the config's
+# motion timeout) once on CI. This test is about the limits and the poses reached, not the time taken.
+_WALL_CLOCK_SLACK = 6.0
 
 
 @dataclass
@@ -112,7 +116,7 @@ class MealRig:
     ) -> Motion:
         cfg = self.config
         params = MotionParams(
-            timeout=cfg.safety.motion_timeout_s,
+            timeout=cfg.safety.motion_timeout_s * _WALL_CLOCK_SLACK,
             stall_window=cfg.safety.stall_s,
             control_period=1.0 / cfg.control.tick_hz,
         )
@@ -160,6 +164,7 @@ async def rig(franka: Driver) -> MealRig:
     return MealRig(franka, load_config(environ={}))
 
 
+@pytest.mark.timeout(900)  # seven motions at the slack above; about 50 s on a quiet machine
 async def test_a_meals_motions_reach_their_taught_poses_within_the_limits(rig: MealRig) -> None:
     config = rig.config
     poses = config.poses
