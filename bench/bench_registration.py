@@ -39,7 +39,6 @@ import math
 import statistics
 import sys
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -51,25 +50,27 @@ from feedd.drivers.protocol import DriverOptions, FloatArray, Frame
 from feedd.motion.rotations import rotation_vector_to_matrix
 from feedd.vision.face import detect_faces
 from feedd.vision.geometry import base_to_camera
-from feedd.vision.head_model import HeadModel, build_head_model, face_landmarks, scene_cloud
+from feedd.vision.head_model import HeadModel, build_head_model, scene_cloud
 from feedd.vision.head_registration import (
     DEFAULT_DO_MAPS,
-    DoMaps,
     IcpParams,
     Registration,
-    do_register,
     icp,
-    landmark_translation,
     load_do_maps,
+)
+from feedd.vision.head_tracker import (
+    SCENE_MARGIN,
+    HeadTracker,
+    Register,
+    do_registrar,
+    icp_register,
+    scene_stride,
 )
 from sim.driver import create_driver
 
 MOTIONS = ("still", "drift", "look_around", "lean_in", "nod", "turn_away")
 TRANSLATION_STARTS = (0.01, 0.02, 0.04, 0.08)  # m
 ROTATION_STARTS = (5.0, 10.0, 20.0, 30.0)  # degrees
-SCENE_MARGIN = 0.05  # m beyond the model's radius: the head moves between frames
-# Same sampling on the face at both sizes (about 4 mm at 0.55 m), under the 8 mm scene voxel.
-STRIDE = {320: 2, 640: 4}
 
 
 @dataclass(frozen=True)
@@ -103,9 +104,6 @@ async def capture(seed: int, motion: str, frames: int, hz: float, width: int, he
     return shots
 
 
-Register = Callable[[FloatArray, FloatArray, FloatArray], Registration]
-
-
 @dataclass
 class Result:
     mouth: list[float] = field(default_factory=list)  # m per frame
@@ -116,21 +114,6 @@ class Result:
     basin: dict[str, list[float]] = field(default_factory=dict)  # final track error (m) per start
 
 
-def _stride(width: int) -> int:
-    return STRIDE.get(width, max(1, round(2 * width / 320)))
-
-
-def _landmark_pose(model: HeadModel, shot: Shot) -> tuple[FloatArray, FloatArray] | None:
-    faces = detect_faces(shot.frame.rgb)
-    depth = shot.frame.depth
-    if not faces or depth is None:
-        return None
-    found = face_landmarks(depth, shot.frame.intrinsics, faces[0])
-    if found is None:
-        return None
-    return np.eye(3), landmark_translation(model, found)
-
-
 def _scene(model: HeadModel, shot: Shot, centre: FloatArray) -> FloatArray:
     assert shot.frame.depth is not None
     return scene_cloud(
@@ -138,13 +121,13 @@ def _scene(model: HeadModel, shot: Shot, centre: FloatArray) -> FloatArray:
         shot.frame.intrinsics,
         centre,
         model.radius + SCENE_MARGIN,
-        _stride(shot.frame.intrinsics.width),
+        scene_stride(shot.frame.intrinsics.width),
     )
 
 
 def track(
     model: HeadModel,
-    register: Callable[[HeadModel, FloatArray, FloatArray, FloatArray], Registration],
+    register: Register,
     shots: list[Shot],
     start: tuple[FloatArray, FloatArray] | None,
     rng: np.random.Generator,
@@ -157,30 +140,23 @@ def track(
     result.basin = {f"{100 * d:g} cm": [] for d in TRANSLATION_STARTS} | {
         f"{a:g} deg": [] for a in ROTATION_STARTS
     }
+    tracker = HeadTracker(model, register, start)
     pose = start
     offset: FloatArray | None = None  # model mouth minus true mouth at the first frame
     basin_at = set(np.linspace(1, len(shots) - 1, basin_frames + 2).round().astype(int)[1:-1])
     for index, shot in enumerate(shots):
         first = index == 0
         if first and start is not None:
-            registered: Registration | None = None
-            rotation, translation = start
+            rotation, translation = start  # the model was built on this frame, posed there
         else:
             began = time.perf_counter()
-            registered = None
-            if pose is not None:
-                registered = register(model, _scene(model, shot, pose[1]), *pose)
-            if registered is None or not registered.converged:
-                restart = _landmark_pose(model, shot)
-                result.restarts += not first
-                if restart is not None:
-                    registered = register(model, _scene(model, shot, restart[1]), *restart)
+            fix = tracker.update(shot.frame)
             if not first:
                 result.ms.append(1000 * (time.perf_counter() - began))
-            if registered is None or not registered.converged:
+            if fix is None:
                 result.lost += 1
                 continue
-            rotation, translation = registered.rotation, registered.translation
+            rotation, translation = fix.pose
         pose = (rotation, translation)
         mouth = model.mouth_at(rotation, translation)
         if offset is None:
@@ -192,12 +168,13 @@ def track(
         result.track.append(track_error)
         if index in basin_at:
             _basin(model, register, shot, pose, offset, rng, basin_starts, result)
+    result.restarts = tracker.restarts
     return result
 
 
 def _basin(
     model: HeadModel,
-    register: Callable[[HeadModel, FloatArray, FloatArray, FloatArray], Registration],
+    register: Register,
     shot: Shot,
     pose: tuple[FloatArray, FloatArray],
     offset: FloatArray,
@@ -227,19 +204,6 @@ def _basin(
             turned = rotation_vector_to_matrix(math.radians(angle) * direction) @ rotation
             got = register(model, scene, turned, translation)
             result.basin[f"{angle:g} deg"].append(final_error(got))
-
-
-def _icp(model: HeadModel, scene: FloatArray, r: FloatArray, t: FloatArray) -> Registration:
-    return icp(model.points, scene, r, t)
-
-
-def _do(maps: DoMaps) -> Callable[[HeadModel, FloatArray, FloatArray, FloatArray], Registration]:
-    feature = maps.feature()
-
-    def register(model: HeadModel, scene: FloatArray, r: FloatArray, t: FloatArray) -> Registration:
-        return do_register(maps, scene, r, t, feature=feature)
-
-    return register
 
 
 def merge(results: list[Result]) -> Result:
@@ -283,7 +247,7 @@ def main() -> None:
         f"DO maps {args.maps} fitted on seeds {fitted}; reporting seeds {args.seeds}, {args.frames} frames "
         f"at {args.hz:g} Hz per run; errors in cm (median / worst), ms per frame median"
     )
-    do = _do(maps)
+    do = do_registrar(maps)
     methods = ("icp", "icp(do's)", "do")
     keys = [f"{100 * d:g} cm" for d in TRANSLATION_STARTS] + [f"{a:g} deg" for a in ROTATION_STARTS]
     for size in args.sizes:
@@ -307,12 +271,18 @@ def main() -> None:
                 rng = np.random.default_rng(seed)
                 runs["icp"].append(
                     track(
-                        own, _icp, shots, (np.eye(3), own.centroid), rng, args.basin_frames, args.basin_starts
+                        own,
+                        icp_register(),
+                        shots,
+                        (np.eye(3), own.centroid),
+                        rng,
+                        args.basin_frames,
+                        args.basin_starts,
                     )
                 )
                 rng = np.random.default_rng(seed)
                 runs["icp(do's)"].append(
-                    track(maps.model, _icp, shots, None, rng, args.basin_frames, args.basin_starts)
+                    track(maps.model, icp_register(), shots, None, rng, args.basin_frames, args.basin_starts)
                 )
                 rng = np.random.default_rng(seed)
                 runs["do"].append(

@@ -1,5 +1,6 @@
 """s3-occlusion on the real sim, a few frames: the mask hides the mouth in the frame the estimator
-sees, and the plane still puts the mouth near the sim's true mouth."""
+sees, and the face plane and the registered head models still put the mouth near the sim's true
+mouth."""
 
 from __future__ import annotations
 
@@ -19,9 +20,13 @@ def test_mask_blacks_out_colour_and_depth_around_the_pixel_only() -> None:
     assert rgb[16, 30].max() == 200 and rgb[20, 24].max() == 200 and depth[24, 30] == pytest.approx(0.6)
 
 
-def test_a_masked_mouth_is_found_from_the_face_plane_in_the_sim() -> None:
+def test_a_masked_mouth_is_found_by_each_estimator_in_the_sim() -> None:
     result = run(seed=3, motion="drift", frames=4)
     assert result["calibrated"]
     assert result["frames"] == 4
-    assert result["errors_m"], "no mouth in any masked frame"
-    assert max(result["errors_m"]) < 0.03  # the feeding paper's tracking figure; Table I's is < 1 cm
+    assert set(result["estimators"]) == {"plane", "icp", "do"}
+    for name, score in result["estimators"].items():
+        assert score["errors_m"], f"{name}: no mouth in any masked frame"
+        assert score["missed"] + len(score["errors_m"]) == 4 and len(score["ms"]) == 4
+        # The feeding paper's tracking figure; Table I's is < 1 cm.
+        assert max(score["errors_m"]) < 0.03, f"{name}: {max(score['errors_m']):.3f} m off"

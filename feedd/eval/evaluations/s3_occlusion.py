@@ -7,13 +7,23 @@ paper's 4 Hz with the arm at home; the first frame (unoccluded) calibrates the p
 (feedd/vision/occluded_mouth.py), then every frame has a rectangle of MASK_W x MASK_H around the true
 mouth blacked out, in colour and in depth (no return), as a cup at the lips would leave it, and the
 estimator's mouth is compared with the sim's true mouth. Recall: the share of frames with a mouth.
+
+Three estimators see the same masked frames:
+- plane: the drinking paper's (feedd/vision/occluded_mouth.py), the mouth on the face plane;
+- icp: the feeding paper's head tracker (feedd/vision/head_tracker.py) with a model of the head built
+  from the calibration frame, registered by ICP frame to frame;
+- do: the same tracker with Discriminative Optimization and the model its maps were learned on
+  (feedd/data/head_do_maps.npz, bench/fit_head_do.py), posed on the calibration frame.
 """
 
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import statistics
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -24,6 +34,7 @@ MOTIONS = ("still", "drift", "look_around", "lean_in", "nod", "turn_away")
 FRAME_HZ = 4.0  # the paper's reduced frame rate
 FRAMES = 60  # per person: 15 s of head motion (the paper: about 2 min each, 381-448 frames)
 MASK_W, MASK_H = 0.07, 0.045  # m at the mouth: a cup's rim, as in the paper's Fig. 5
+ESTIMATORS = ("plane", "icp", "do")
 PAPER = {  # subject: (frames, recall %, MAE cm, its std)
     "P1": (430, 99.8, 0.26, 0.21),
     "P2": (381, 86.6, 0.94, 0.94),
@@ -51,11 +62,24 @@ def mask_mouth(rgb: np.ndarray, depth: np.ndarray, pixel: np.ndarray, half_px: t
     depth[top:bottom, left:right] = 0.0
 
 
+@dataclass
+class _Score:
+    """One estimator on one person: frames without a mouth, errors of the others, time per frame."""
+
+    missed: int = 0
+    errors_m: list[float] = field(default_factory=list)
+    ms: list[float] = field(default_factory=list)
+
+
 async def _person(seed: int, motion: str, frames: int) -> RunResult:
+    import time
+
     from feedd.drivers.protocol import DriverOptions, Frame
     from feedd.drivers.registry import load_driver_factory
     from feedd.errors import BadInput
     from feedd.vision.geometry import base_to_camera, project
+    from feedd.vision.head_registration import load_do_maps
+    from feedd.vision.head_tracker import HeadTracker, do_registrar
     from feedd.vision.occluded_mouth import OccludedMouth
 
     settings = {"head_motion": motion, "scene_camera": {"rate_hz": 0.0}, "spoon_camera": {"rate_hz": 0.0}}
@@ -65,9 +89,10 @@ async def _person(seed: int, motion: str, frames: int) -> RunResult:
     truth = driver.truth
     assert truth is not None, "the sim driver gives ground truth"
     camera = driver.cameras["scene"]
-    estimator = OccludedMouth()
-    errors: list[float] = []
-    missed = 0
+    plane = OccludedMouth()
+    maps = load_do_maps()
+    trackers: dict[str, HeadTracker] = {}
+    scores = {name: _Score() for name in ESTIMATORS}
     calibrated = False
     try:
         camera.set_rate(FRAME_HZ)
@@ -82,7 +107,11 @@ async def _person(seed: int, motion: str, frames: int) -> RunResult:
             mouth = truth.mouth_position()
             if not calibrated:
                 try:
-                    estimator.calibrate(frame)
+                    plane.calibrate(frame)
+                    trackers["icp"] = HeadTracker.from_frame(frame)
+                    trackers["do"] = HeadTracker(maps.model, do_registrar(maps))
+                    if trackers["do"].update(frame) is None:  # posed from this frame's landmarks
+                        raise BadInput("DO did not converge on the calibration frame")
                     calibrated = True
                 except BadInput:
                     pass  # no face yet (the head turned away): the next frame
@@ -94,66 +123,109 @@ async def _person(seed: int, motion: str, frames: int) -> RunResult:
             rgb, depth = frame.rgb.copy(), frame.depth.copy()
             mask_mouth(rgb, depth, pixel, half)
             masked = Frame(rgb, depth, frame.stamp, frame.intrinsics, frame.camera_pose, frame.sequence)
-            estimate = estimator.estimate(masked)
             taken += 1
-            if estimate is None:
-                missed += 1
-            else:
-                errors.append(float(np.linalg.norm(estimate.position - mouth)))
+            for name in ESTIMATORS:
+                began = time.perf_counter()
+                if name == "plane":
+                    found = plane.estimate(masked)
+                    position = None if found is None else found.position
+                else:
+                    fix = trackers[name].update(masked)
+                    position = None if fix is None else fix.mouth
+                score = scores[name]
+                score.ms.append(1000.0 * (time.perf_counter() - began))
+                if position is None:
+                    score.missed += 1
+                else:
+                    score.errors_m.append(float(np.linalg.norm(position - mouth)))
     finally:
         camera.set_rate(0.0)
         await driver.close()
-    return {"frames": taken, "missed": missed, "errors_m": errors, "calibrated": calibrated}
+    return {
+        "frames": taken,
+        "calibrated": calibrated,
+        "estimators": {name: dataclasses.asdict(score) for name, score in scores.items()},
+    }
 
 
 def run(seed: int, motion: str, frames: int) -> RunResult:
     return asyncio.run(_person(seed, motion, frames))
 
 
+def _recall_mae(frames: int, score: dict[str, Any]) -> tuple[float | None, float | None, str]:
+    """Recall (%), MAE (cm) and the cell "recall % / MAE ± std cm" of one estimator on one person."""
+    recall = 100.0 * (frames - score["missed"]) / frames if frames else None
+    cm = [100.0 * e for e in score["errors_m"]]
+    mae = statistics.mean(cm) if cm else None
+    cell = f"{fmt(recall, 1)} / " + (f"{mae:.2f} ± {statistics.pstdev(cm):.2f}" if cm else "n/a")
+    return recall, mae, cell
+
+
 def report(options: EvalOptions, plan_: list[RunKwargs], results: list[RunResult]) -> Report:
     rows = []
-    figures: dict[str, object] = {}
+    figures: dict[str, Any] = {}
     for i, (k, r) in enumerate(zip(plan_, results, strict=True)):
         subject = f"P{i + 1}"
-        recall = 100.0 * (r["frames"] - r["missed"]) / r["frames"] if r["frames"] else None
-        cm = [100.0 * e for e in r["errors_m"]]
-        mae = f"{statistics.mean(cm):.2f} ± {statistics.pstdev(cm):.2f}" if cm else "n/a"
+        cells = []
+        figures[subject] = {"motion": k["motion"], "frames": r["frames"]}
+        for name in ESTIMATORS:
+            recall, mae, cell = _recall_mae(r["frames"], r["estimators"][name])
+            cells.append(cell)
+            figures[subject][name] = {"recall_pct": recall, "mae_cm": mae}
         paper = PAPER.get(subject)
         rows.append(
             (
                 subject,
                 k["motion"].replace("_", " "),
                 str(r["frames"]),
-                fmt(recall, 1),
-                mae,
+                *cells,
                 "n/a" if paper is None else f"{paper[0]} / {paper[1]:.1f} / {paper[2]:.2f} ± {paper[3]:.2f}",
             )
         )
-        figures[subject] = {
-            "motion": k["motion"],
-            "recall_pct": recall,
-            "mae_cm": statistics.mean(cm) if cm else None,
-        }
     table = Table(
         (
             "subject",
             "sim head motion",
             "frames",
-            "sim recall (%)",
-            "sim MAE (cm)",
+            *(f"{name}: recall % / MAE cm" for name in ESTIMATORS),
             "paper: frames / recall % / MAE cm",
         ),
         tuple(rows),
+    )
+    overall_rows = []
+    for name in ESTIMATORS:
+        frames = sum(r["frames"] for r in results)
+        score: dict[str, Any] = {
+            "missed": sum(r["estimators"][name]["missed"] for r in results),
+            "errors_m": [e for r in results for e in r["estimators"][name]["errors_m"]],
+        }
+        recall, mae, cell = _recall_mae(frames, score)
+        errors = sorted(100.0 * e for e in score["errors_m"])
+        worst = f"{errors[-1]:.2f}" if errors else "n/a"
+        ms = [m for r in results for m in r["estimators"][name]["ms"]]
+        median_ms = statistics.median(ms) if ms else None
+        overall_rows.append((name, str(frames), cell, worst, fmt(median_ms, 1)))
+        figures[name] = {"recall_pct": recall, "mae_cm": mae, "median_ms": median_ms}
+    overall = Table(
+        ("estimator", "frames", "recall % / MAE cm", "worst (cm)", "median ms a frame"), tuple(overall_rows)
     )
 
     def plot(path: Path) -> None:
         import matplotlib.pyplot as plt
 
-        fig, ax = plt.subplots(figsize=(7, 3.8))
-        data = [[100.0 * e for e in r["errors_m"]] or [float("nan")] for r in results]
-        ax.boxplot(data, tick_labels=[f"P{i + 1}\n{k['motion']}" for i, k in enumerate(plan_)])
+        fig, ax = plt.subplots(figsize=(9, 4.2))
+        width = 0.8 / len(ESTIMATORS)
+        for j, name in enumerate(ESTIMATORS):
+            data = [[100.0 * e for e in r["estimators"][name]["errors_m"]] or [float("nan")] for r in results]
+            positions = [i + (j - (len(ESTIMATORS) - 1) / 2) * width for i in range(len(results))]
+            box = ax.boxplot(data, positions=positions, widths=0.9 * width, patch_artist=True)
+            for patch in box["boxes"]:
+                patch.set_facecolor(f"C{j}")
+            ax.plot([], [], color=f"C{j}", linewidth=6, label=name)
+        ax.set_xticks(range(len(results)), [f"P{i + 1}\n{k['motion']}" for i, k in enumerate(plan_)])
         ax.set_ylabel("mouth error under the mask (cm)")
         ax.set_title("Mouth under a masked rectangle, per simulated person (as Table I)")
+        ax.legend()
         fig.tight_layout()
         fig.savefig(path, dpi=110)
         plt.close(fig)
@@ -163,9 +235,18 @@ def report(options: EvalOptions, plan_: list[RunKwargs], results: list[RunResult
         f"{100 * MASK_W:.0f} cm x {100 * MASK_H:.1f} cm rectangle around the true mouth is blacked out "
         "in colour and depth. Error: 3-D distance to the sim's true mouth (the paper: to the unoccluded "
         "detection).",
+        "plane: the drinking paper's face plane (its Table I method); icp: the feeding paper's head "
+        "tracker with the head modelled on the calibration frame, ICP frame to frame; do: the same with "
+        "Discriminative Optimization and its learned maps' model. A tracker that loses the head restarts "
+        "from the face landmarks, which need the mouth's depth: under the mask it cannot.",
         "The six people share the sim's one face photograph; they differ in head motion and seed.",
     )
-    return Report((("Mouth under occlusion", table),), plot, notes, figures)
+    return Report(
+        (("Mouth under occlusion, per person", table), ("Per estimator, all people", overall)),
+        plot,
+        notes,
+        figures,
+    )
 
 
 EVALUATION = Evaluation(
