@@ -5,8 +5,11 @@ One meal of default settings (550 rice grains, the cameras at their configured r
 scoop, check, deliver, wait, retreat) it prints the real-time factor (sim seconds per wall second);
 for the whole meal the event loop's lag (a 1 ms sleeper's overshoot: what the e-stop's path waits
 for), the control tick's compute time and, in real time, its wake-up jitter, and the frames per
-wall second each camera delivered. Medians and percentiles of one run; the previous figures are in
-the README beside these.
+wall second each camera delivered. While delivering it counts the mouth detections (scene frames
+with a face, not an outlier) per sim and per wall second and the longest sim-time gap between them:
+the approach reads the track predicted to every control tick (``control.tick_hz`` estimates per sim
+second) as long as the newest detection is younger than the stale limit. Medians and percentiles of
+one run; the previous figures are in the README beside these.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import numpy as np
 from feedd.commands import Command, CommandKind, CommandSource
 from feedd.config import Config, load_config, parse_config
 from feedd.daemon import Daemon
+from feedd.drivers.protocol import Camera
 from feedd.events import EventKind
 
 PHASES = {
@@ -57,6 +61,11 @@ async def _loop_lag(stop: asyncio.Event, lags: list[float]) -> None:
         lags.append(max(0.0, time.perf_counter() - before - 0.001))
 
 
+def _sequence(camera: Camera) -> int:
+    frame = camera.latest()
+    return frame.sequence if frame is not None else 0
+
+
 def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
@@ -68,13 +77,14 @@ async def meal(realtime: bool, bites: int, seed: int) -> dict[str, Any]:
         sub = daemon.bus.subscribe(maxsize=100_000)
         clock, runtime = daemon.driver.clock, daemon.controller
         cameras = daemon.driver.cameras
-        frames0 = {name: (cam.latest().sequence if cam.latest() else 0) for name, cam in cameras.items()}
+        frames0 = {name: _sequence(cam) for name, cam in cameras.items()}
         sim_in: dict[str, float] = collections.defaultdict(float)
         wall_in: dict[str, float] = collections.defaultdict(float)
         phase, since_sim, since_wall = "idle", clock.now(), time.perf_counter()
         stop, lags = asyncio.Event(), list[float]()
         lagger = asyncio.create_task(_loop_lag(stop, lags))
         wall0, sim0, taken = time.perf_counter(), clock.now(), 0
+        delivering: list[float] = []  # frame stamps of the mouth detections while delivering
         try:
             await daemon.submit(Command(CommandKind.START_MEAL, CommandSource.CLI))
             while taken < bites or runtime.state.value != "idle":
@@ -83,6 +93,14 @@ async def meal(realtime: bool, bites: int, seed: int) -> dict[str, Any]:
                     break
                 if event.kind is EventKind.BITE:
                     taken += 1
+                if (
+                    event.kind is EventKind.PERCEPTION
+                    and event.data.get("sensor") == "scene"
+                    and phase == "deliver"
+                    and event.data.get("found")
+                    and not event.data.get("outlier")
+                ):
+                    delivering.append(float(event.data["frame_stamp"]))
                 if event.kind is not EventKind.STATE:
                     continue
                 state = str(event.data["state"])
@@ -96,10 +114,7 @@ async def meal(realtime: bool, bites: int, seed: int) -> dict[str, Any]:
                     await daemon.submit(Command(CommandKind.GO, CommandSource.CLI))
             await daemon.submit(Command(CommandKind.END_MEAL, CommandSource.CLI))
             wall, sim = time.perf_counter() - wall0, clock.now() - sim0
-            frames = {
-                name: ((cam.latest().sequence if cam.latest() else 0) - frames0[name]) / wall
-                for name, cam in cameras.items()
-            }
+            frames = {name: (_sequence(cam) - frames0[name]) / wall for name, cam in cameras.items()}
             health = runtime.loop_health()
             ticks = list(runtime.loop.tick_seconds)
             jitter = list(runtime.loop.tick_lag)
@@ -117,6 +132,8 @@ async def meal(realtime: bool, bites: int, seed: int) -> dict[str, Any]:
         "jitter": jitter,
         "frames": frames,
         "health": health,
+        "detections": delivering,
+        "tick_hz": daemon.config.control.tick_hz,
     }
 
 
@@ -138,6 +155,14 @@ def report(label: str, m: dict[str, Any]) -> None:
     if jitter:
         print(f"  tick wake-up jitter: p50 {_ms(jitter, 50)}  p99 {_ms(jitter, 99)}")
     print("  frames per wall second: " + ", ".join(f"{k} {v:.1f}" for k, v in m["frames"].items()))
+    if "deliver" in m["phases"]:
+        sim, wall = m["phases"]["deliver"]
+        stamps = m["detections"]
+        gap = max(np.diff(stamps), default=float("nan"))
+        print(
+            f"  delivering: mouth detections {len(stamps) / sim:.1f} per sim s, {len(stamps) / wall:.1f} per "
+            f"wall s, longest gap {gap:.2f} s; estimates the approach reads: {m['tick_hz']:g} per sim s"
+        )
 
 
 async def main() -> None:
