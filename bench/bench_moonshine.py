@@ -2,6 +2,7 @@
 through feedd's own parser: is it better than pocketsphinx's grammar for feedd's commands?
 
     .venv/bin/python bench/bench_moonshine.py --models DIR --tokenizer FILE [--quick] [--verbose]
+        [--join both|either]
         [--conditions clean,phone]
 
 Moonshine's weights ship in an npm package and its tokenizer in a PyPI wheel (MIT licensed); nothing
@@ -39,7 +40,7 @@ import bench_speech  # the bench's voices, conditions, hearing loop and report
 
 from feedd.commands import Command
 from feedd.inputs.audio import RATE_HZ, Pcm16
-from feedd.inputs.intents import normalise, stop_in
+from feedd.inputs.intents import STOP_KINDS, normalise, stop_in
 from feedd.inputs.recognizer import Recognition
 from feedd.inputs.settings import SpeechConfig
 from feedd.inputs.speech import SpeechInput
@@ -164,10 +165,58 @@ class MoonshineHearing:
         self.speech._clear_pending()
 
 
-async def run(models: Path, tokenizer: Path, quick: bool, verbose: bool, only: str) -> int:
+class BothHearing:
+    """pocketsphinx (SpeechInput with its gates) and Moonshine on the same audio, one rule to join them:
+
+    - ``both``: a command only when the two agree on it (kind and arguments' object); else refused;
+    - ``either``: pocketsphinx's command, or Moonshine's when pocketsphinx refused; when both give a
+      command and they differ, a stop among them wins, else refused.
+    """
+
+    def __init__(self, moonshine: MoonshineHearing, sphinx: SpeechInput, rule: str) -> None:
+        self.moonshine = moonshine
+        self.sphinx = sphinx
+        self.rule = rule
+
+    async def hear(self, pcm: Pcm16, origin: str) -> Outcome:
+        ours = await self.sphinx.hear(pcm, origin=origin)
+        theirs = await self.moonshine.hear(pcm, origin)
+        first = ours.command or ours.pending
+        second = theirs.command or theirs.pending
+        recognition = ours.recognition or theirs.recognition
+        refused = Outcome(recognition, None, None, "the recognisers disagree", "disagree")
+        if first is not None and second is not None and _same(first, second):
+            return Outcome(recognition, first, None, ours.reason, "")
+        if self.rule == "both":
+            return refused
+        if first is not None and second is not None:
+            stops = [c for c in (first, second) if c.kind in STOP_KINDS]
+            return Outcome(recognition, stops[0], None, "a stop wins", "") if stops else refused
+        chosen = first or second
+        if chosen is None:
+            return Outcome(recognition, None, None, ours.reason, ours.refusal or "")
+        return Outcome(recognition, chosen, None, "one recogniser", "")
+
+    def _clear_pending(self) -> None:
+        self.sphinx._clear_pending()
+        self.moonshine._clear_pending()
+
+
+def _same(a: Command, b: Command) -> bool:
+    def key(c: Command) -> tuple[Any, ...]:
+        return (c.kind, c.args.get("object") or c.args.get("food"), c.args.get("colour"))
+
+    return key(a) == key(b)
+
+
+async def run(models: Path, tokenizer: Path, quick: bool, verbose: bool, only: str, join: str) -> int:
     model = Moonshine(models, tokenizer)
     speech = bench_speech.new_speech(SpeechConfig(confirm_motion=False))
     hearing: Any = MoonshineHearing(model, speech)
+    if join:
+        sphinx = bench_speech.new_speech(SpeechConfig(confirm_motion=False))
+        sphinx.grammar()  # load the decoder before timing
+        hearing = BothHearing(hearing, sphinx, join)
     voices = HELD_OUT_VOICES[::2] if quick else HELD_OUT_VOICES
     conds = bench_speech.chosen_conditions(quick, only)
     if quick and not only:
@@ -176,7 +225,8 @@ async def run(models: Path, tokenizer: Path, quick: bool, verbose: bool, only: s
     started = time.perf_counter()
     heard = await bench_speech.hear_all(hearing, voices, items, conds)
     print(
-        f"Moonshine tiny (quantized), held-out set: {len(voices)} voices "
+        f"Moonshine tiny (quantized){' with pocketsphinx, rule ' + join if join else ''}, held-out set: "
+        f"{len(voices)} voices "
         f"({', '.join(v.label for v in voices)}), {len(items)} utterances each, {len(conds)} conditions "
         f"= {len(heard)}; {time.perf_counter() - started:.0f} s"
     )
@@ -190,6 +240,12 @@ def main() -> int:
     parser.add_argument("--tokenizer", type=Path, required=True, help="Moonshine's tokenizer.json")
     parser.add_argument("--quick", action="store_true", help="fewer voices and conditions")
     parser.add_argument("--conditions", default="", help="comma-separated conditions only")
+    parser.add_argument(
+        "--join",
+        choices=["both", "either"],
+        default="",
+        help="also run pocketsphinx (SpeechInput) and join the two: see BothHearing",
+    )
     parser.add_argument("--verbose", action="store_true")
     options = parser.parse_args()
     missing = espeak_missing()
@@ -197,7 +253,14 @@ def main() -> int:
         print(f"cannot run: {missing}", file=sys.stderr)
         return 2
     return asyncio.run(
-        run(options.models, options.tokenizer, options.quick, options.verbose, options.conditions)
+        run(
+            options.models,
+            options.tokenizer,
+            options.quick,
+            options.verbose,
+            options.conditions,
+            options.join,
+        )
     )
 
 
