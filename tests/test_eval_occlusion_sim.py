@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from feedd.eval.evaluations.s3_occlusion import mask_mouth, run
+from feedd.eval.evaluations.s3_occlusion import ESTIMATORS, mask_mouth, run
 
 pytestmark = [pytest.mark.sim, pytest.mark.slow]
 
@@ -24,7 +24,7 @@ def test_a_masked_mouth_is_found_by_each_estimator_in_the_sim() -> None:
     result = run(seed=3, motion="drift", frames=4)
     assert result["calibrated"]
     assert result["frames"] == 4
-    assert set(result["estimators"]) == {"plane", "icp", "do"}
+    assert set(result["estimators"]) == set(ESTIMATORS) >= {"plane", "icp", "do"}
     for name, score in result["estimators"].items():
         assert score["errors_m"], f"{name}: no mouth in any masked frame"
         assert score["missed"] + len(score["errors_m"]) == 4 and len(score["ms"]) == 4

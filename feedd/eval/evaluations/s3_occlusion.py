@@ -34,7 +34,8 @@ MOTIONS = ("still", "drift", "look_around", "lean_in", "nod", "turn_away")
 FRAME_HZ = 4.0  # the paper's reduced frame rate
 FRAMES = 60  # per person: 15 s of head motion (the paper: about 2 min each, 381-448 frames)
 MASK_W, MASK_H = 0.07, 0.045  # m at the mouth: a cup's rim, as in the paper's Fig. 5
-ESTIMATORS = ("plane", "icp", "do")
+# "a+b": a's mouth, b's where a has none (its time: the two's, the same frame's work)
+ESTIMATORS = ("plane", "icp", "do", "plane+icp", "plane+do")
 PAPER = {  # subject: (frames, recall %, MAE cm, its std)
     "P1": (430, 99.8, 0.26, 0.21),
     "P2": (381, 86.6, 0.94, 0.94),
@@ -74,7 +75,7 @@ class _Score:
 async def _person(seed: int, motion: str, frames: int) -> RunResult:
     import time
 
-    from feedd.drivers.protocol import DriverOptions, Frame
+    from feedd.drivers.protocol import DriverOptions, FloatArray, Frame
     from feedd.drivers.registry import load_driver_factory
     from feedd.errors import BadInput
     from feedd.vision.geometry import base_to_camera, project
@@ -124,20 +125,28 @@ async def _person(seed: int, motion: str, frames: int) -> RunResult:
             mask_mouth(rgb, depth, pixel, half)
             masked = Frame(rgb, depth, frame.stamp, frame.intrinsics, frame.camera_pose, frame.sequence)
             taken += 1
+            found_by: dict[str, FloatArray | None] = {}
             for name in ESTIMATORS:
                 began = time.perf_counter()
                 if name == "plane":
                     found = plane.estimate(masked)
                     position = None if found is None else found.position
+                elif "+" in name:
+                    first, second = name.split("+")
+                    position = found_by[first] if found_by[first] is not None else found_by[second]
                 else:
                     fix = trackers[name].update(masked)
                     position = None if fix is None else fix.mouth
+                found_by[name] = position
                 score = scores[name]
                 score.ms.append(1000.0 * (time.perf_counter() - began))
                 if position is None:
                     score.missed += 1
                 else:
                     score.errors_m.append(float(np.linalg.norm(position - mouth)))
+            for name in ESTIMATORS:
+                if "+" in name:
+                    scores[name].ms[-1] = sum(scores[part].ms[-1] for part in name.split("+"))
     finally:
         camera.set_rate(0.0)
         await driver.close()
@@ -237,7 +246,8 @@ def report(options: EvalOptions, plan_: list[RunKwargs], results: list[RunResult
         "detection).",
         "plane: the drinking paper's face plane (its Table I method); icp: the feeding paper's head "
         "tracker with the head modelled on the calibration frame, ICP frame to frame; do: the same with "
-        "Discriminative Optimization and its learned maps' model. A tracker that loses the head restarts "
+        "Discriminative Optimization and its learned maps' model; plane+icp, plane+do: the plane's mouth, "
+        "the tracker's in the frames where the plane has none. A tracker that loses the head restarts "
         "from the face landmarks, which need the mouth's depth: under the mask it cannot.",
         "The six people share the sim's one face photograph; they differ in head motion and seed.",
     )
