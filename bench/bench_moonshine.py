@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
 import json
 import sys
 import time
@@ -74,8 +75,8 @@ class Moonshine:
         self.pieces = {int(i): p for p, i in spec["model"]["vocab"].items()}
         self.special = {int(t["id"]) for t in spec["added_tokens"] if t.get("special")}
 
-    def transcribe(self, pcm: Pcm16) -> tuple[str, float]:
-        """The transcript and the mean log-probability of its tokens."""
+    def transcribe(self, pcm: Pcm16) -> str:
+        """The transcript (greedy: the most likely token at each step)."""
         audio = (pcm.astype(np.float32) / 32768.0)[None, :]
         hidden = self.encoder.run(None, {"input_values": audio})[0]
         past = {
@@ -84,7 +85,7 @@ class Moonshine:
             for part in ("decoder", "encoder")
             for kind in ("key", "value")
         }
-        tokens, log_probs = [_START], []
+        tokens = [_START]
         for step in range(max(4, int(6 * audio.shape[1] / RATE_HZ))):
             logits, *present = self.decoder.run(
                 None,
@@ -99,15 +100,13 @@ class Moonshine:
             if step == 0:
                 last[_END] = -np.inf  # short clips often end before a word: a word first
             token = int(np.argmax(last))
-            shifted = last - last.max()
-            log_probs.append(float(shifted[token] - np.log(np.exp(shifted).sum())))
             if token == _END:
                 break
             tokens.append(token)
             for key, value in zip(past, present, strict=True):
                 if step == 0 or "decoder" in key:  # the encoder's cache is made on the first step only
                     past[key] = value
-        return self._decode(tokens[1:]), float(np.mean(log_probs))
+        return self._decode(tokens[1:])
 
     def _decode(self, tokens: list[int]) -> str:
         out = bytearray()
@@ -142,7 +141,7 @@ class MoonshineHearing:
 
     async def hear(self, pcm: Pcm16, origin: str) -> Outcome:
         began = time.perf_counter()
-        text, mean_log_prob = self.model.transcribe(pcm)
+        text = self.model.transcribe(pcm)
         recognition = Recognition(
             text=text,
             words=(),
@@ -158,7 +157,6 @@ class MoonshineHearing:
         else:
             return Outcome(recognition, None, None, f"no wake word in {text!r}", "no_wake_word")
         outcome = await self.speech.submit_transcript(said, origin)
-        del mean_log_prob  # reported by --verbose only
         return Outcome(recognition, outcome.command, outcome.pending, outcome.reason, outcome.refusal or "")
 
     def _clear_pending(self) -> None:
@@ -183,7 +181,10 @@ class BothHearing:
         theirs = await self.moonshine.hear(pcm, origin)
         first = ours.command or ours.pending
         second = theirs.command or theirs.pending
-        recognition = ours.recognition or theirs.recognition
+        # The decode time is the two's: both run on every utterance.
+        sphinx_s = ours.recognition.decode_s if ours.recognition else 0.0
+        base = ours.recognition or theirs.recognition
+        recognition = dataclasses.replace(base, decode_s=sphinx_s + theirs.recognition.decode_s)
         refused = Outcome(recognition, None, None, "the recognisers disagree", "disagree")
         if first is not None and second is not None and _same(first, second):
             return Outcome(recognition, first, None, ours.reason, "")
@@ -212,7 +213,7 @@ def _same(a: Command, b: Command) -> bool:
 async def run(models: Path, tokenizer: Path, quick: bool, verbose: bool, only: str, join: str) -> int:
     model = Moonshine(models, tokenizer)
     speech = bench_speech.new_speech(SpeechConfig(confirm_motion=False))
-    hearing: Any = MoonshineHearing(model, speech)
+    hearing: Any = MoonshineHearing(model, speech)  # bench_speech.hear_all calls hear() and _clear_pending()
     if join:
         sphinx = bench_speech.new_speech(SpeechConfig(confirm_motion=False))
         sphinx.grammar()  # load the decoder before timing

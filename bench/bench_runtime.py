@@ -84,7 +84,7 @@ async def meal(realtime: bool, bites: int, seed: int) -> dict[str, Any]:
         stop, lags = asyncio.Event(), list[float]()
         lagger = asyncio.create_task(_loop_lag(stop, lags))
         wall0, sim0, taken = time.perf_counter(), clock.now(), 0
-        delivering: list[float] = []  # frame stamps of the mouth detections while delivering
+        deliveries: list[list[float]] = []  # per deliver phase, the frame stamps of its mouth detections
         try:
             await daemon.submit(Command(CommandKind.START_MEAL, CommandSource.CLI))
             while taken < bites or runtime.state.value != "idle":
@@ -100,7 +100,7 @@ async def meal(realtime: bool, bites: int, seed: int) -> dict[str, Any]:
                     and event.data.get("found")
                     and not event.data.get("outlier")
                 ):
-                    delivering.append(float(event.data["frame_stamp"]))
+                    deliveries[-1].append(float(event.data["frame_stamp"]))
                 if event.kind is not EventKind.STATE:
                     continue
                 state = str(event.data["state"])
@@ -109,7 +109,10 @@ async def meal(realtime: bool, bites: int, seed: int) -> dict[str, Any]:
                 now_sim, now_wall = clock.now(), time.perf_counter()
                 sim_in[phase] += now_sim - since_sim
                 wall_in[phase] += now_wall - since_wall
-                phase, since_sim, since_wall = PHASES.get(state, state), now_sim, now_wall
+                entering = PHASES.get(state, state)
+                if entering == "deliver" and phase != "deliver":
+                    deliveries.append([])
+                phase, since_sim, since_wall = entering, now_sim, now_wall
                 if state == "awaiting_go" or (state == "idle" and taken < bites):
                     await daemon.submit(Command(CommandKind.GO, CommandSource.CLI))
             await daemon.submit(Command(CommandKind.END_MEAL, CommandSource.CLI))
@@ -132,7 +135,7 @@ async def meal(realtime: bool, bites: int, seed: int) -> dict[str, Any]:
         "jitter": jitter,
         "frames": frames,
         "health": health,
-        "detections": delivering,
+        "deliveries": deliveries,
         "tick_hz": daemon.config.control.tick_hz,
     }
 
@@ -157,11 +160,13 @@ def report(label: str, m: dict[str, Any]) -> None:
     print("  frames per wall second: " + ", ".join(f"{k} {v:.1f}" for k, v in m["frames"].items()))
     if "deliver" in m["phases"]:
         sim, wall = m["phases"]["deliver"]
-        stamps = m["detections"]
-        gap = max(np.diff(stamps), default=float("nan"))
+        deliveries = m["deliveries"]
+        count = sum(len(d) for d in deliveries)
+        gap = max((float(np.max(np.diff(d))) for d in deliveries if len(d) > 1), default=float("nan"))
         print(
-            f"  delivering: mouth detections {len(stamps) / sim:.1f} per sim s, {len(stamps) / wall:.1f} per "
-            f"wall s, longest gap {gap:.2f} s; estimates the approach reads: {m['tick_hz']:g} per sim s"
+            f"  delivering ({len(deliveries)} times): mouth detections {count / sim:.1f} per sim s, "
+            f"{count / wall:.1f} per wall s, longest gap within one {gap:.2f} s; estimates the approach "
+            f"reads: {m['tick_hz']:g} per sim s"
         )
 
 

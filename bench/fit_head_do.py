@@ -32,10 +32,11 @@ from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.bench_registration import SCENE_MARGIN, STRIDE, capture
+from bench.bench_registration import capture
 from feedd.vision.face import detect_faces
 from feedd.vision.head_model import build_head_model, coarser_model, scene_cloud
 from feedd.vision.head_registration import DEFAULT_DO_MAPS, DoMaps, DoTrainingParams, save_do_maps, train_do
+from feedd.vision.head_tracker import SCENE_MARGIN, scene_stride
 
 # DO's feature has two entries per model point and each map is 6 x that: a 16 mm grid keeps a head at
 # about 300 points, so the 12 maps are 6 x 600 each and 3,000 samples over-determine them.
@@ -63,7 +64,7 @@ def main() -> None:
     full = build_head_model(frame.depth, frame.intrinsics, faces[0])
     model = coarser_model(full, DO_MODEL_VOXEL)
     scene = scene_cloud(
-        frame.depth, frame.intrinsics, full.centroid, full.radius + SCENE_MARGIN, STRIDE[width]
+        frame.depth, frame.intrinsics, full.centroid, full.radius + SCENE_MARGIN, scene_stride(width)
     )
     gaps, _ = cKDTree(full.points + full.centroid).query(scene)
     clutter = scene[gaps > CLUTTER_GAP] - full.centroid

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from feedd.drivers.protocol import DriverOptions, FloatArray, Frame
-from feedd.errors import BadInput
 from feedd.vision.head_registration import load_do_maps
 from feedd.vision.head_tracker import HeadTracker, do_registrar
 
@@ -84,5 +83,5 @@ async def test_do_tracks_with_its_own_model_only() -> None:
     assert max(errors) < 0.03, [round(100 * e, 2) for e in errors]
 
     own = HeadTracker.from_frame(shots[0][0])
-    with pytest.raises(BadInput, match="only the model they were learned on"):
+    with pytest.raises(ValueError, match="only the model they were learned on"):
         do_registrar(maps)(own.model, own.model.points, np.eye(3), np.zeros(3))

@@ -55,8 +55,8 @@ def do_registrar(maps: DoMaps) -> Register:
     feature = maps.feature()  # holds the model's search tree: built once, not per frame
 
     def register(model: HeadModel, scene: FloatArray, r: FloatArray, t: FloatArray) -> Registration:
-        if model is not maps.model:
-            raise BadInput("DO's maps register only the model they were learned on")
+        if model is not maps.model:  # a programming error, not bad input: no frame can fix it
+            raise ValueError("DO's maps register only the model they were learned on")
         return do_register(maps, scene, r, t, feature=feature)
 
     return register
@@ -87,7 +87,10 @@ class HeadTracker:
         self._register = register
         self.pose = pose  # None: the next frame starts from its landmarks
         self._face_params = face_params
-        self.restarts = 0  # registrations from the landmarks after the first pose
+        # Frames after the first whose start pose did not converge (or there was none): a restart from
+        # the landmarks was tried, found or not.
+        self.restarts = 0
+        self._updates = 0
 
     @classmethod
     def from_frame(
@@ -112,14 +115,15 @@ class HeadTracker:
         give a converged registration (the pose is then kept for the next frame)."""
         if frame.depth is None:
             return None
+        self._updates += 1
         registered = self._from(frame, self.pose) if self.pose is not None else None
         restarted = False
         if registered is None or not registered.converged:
+            self.restarts += self.pose is not None or self._updates > 1
             start = self._landmark_pose(frame)
             if start is not None:
                 registered = self._from(frame, start)
                 restarted = True
-                self.restarts += self.pose is not None
         if registered is None or not registered.converged:
             return None
         self.pose = (registered.rotation, registered.translation)

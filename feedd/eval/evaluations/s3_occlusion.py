@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from feedd.errors import BadInput
 from feedd.eval.registry import EvalOptions, Evaluation, Report, RunKwargs, RunResult, Table
 from feedd.eval.report import fmt
 
@@ -171,6 +172,13 @@ def _recall_mae(frames: int, score: dict[str, Any]) -> tuple[float | None, float
 
 
 def report(options: EvalOptions, plan_: list[RunKwargs], results: list[RunResult]) -> Report:
+    for r in results:
+        missing = [name for name in ESTIMATORS if name not in r.get("estimators", {})]
+        if missing:  # saved by an older s3-occlusion (--report-only or --resume)
+            raise BadInput(
+                f"saved s3-occlusion runs lack the estimators {missing}: make the runs again "
+                "(without --report-only or --resume)"
+            )
     rows = []
     figures: dict[str, Any] = {}
     for i, (k, r) in enumerate(zip(plan_, results, strict=True)):

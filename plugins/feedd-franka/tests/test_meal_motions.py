@@ -164,7 +164,7 @@ async def rig(franka: Driver) -> MealRig:
     return MealRig(franka, load_config(environ={}))
 
 
-@pytest.mark.timeout(900)  # seven motions at the slack above; about 50 s on a quiet machine
+@pytest.mark.timeout(1500)  # seven motions at 6 x 30 s each at worst; about 50 s on a quiet machine
 async def test_a_meals_motions_reach_their_taught_poses_within_the_limits(rig: MealRig) -> None:
     config = rig.config
     poses = config.poses
