@@ -28,5 +28,7 @@ def test_a_masked_mouth_is_found_by_each_estimator_in_the_sim() -> None:
     for name, score in result["estimators"].items():
         assert score["errors_m"], f"{name}: no mouth in any masked frame"
         assert score["missed"] + len(score["errors_m"]) == 4 and len(score["ms"]) == 4
+        times = score["times_s"]  # s after the calibration frame, one per error, at the 4 Hz frames
+        assert len(times) == len(score["errors_m"]) and times == sorted(times) and times[0] > 0
         # The feeding paper's tracking figure; Table I's is < 1 cm.
         assert max(score["errors_m"]) < 0.03, f"{name}: {max(score['errors_m']):.3f} m off"

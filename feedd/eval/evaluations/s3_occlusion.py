@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import math
 import statistics
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -66,10 +67,12 @@ def mask_mouth(rgb: np.ndarray, depth: np.ndarray, pixel: np.ndarray, half_px: t
 
 @dataclass
 class _Score:
-    """One estimator on one person: frames without a mouth, errors of the others, time per frame."""
+    """One estimator on one person: frames without a mouth, errors of the others (and when: s after
+    the calibration frame), compute time per frame."""
 
     missed: int = 0
     errors_m: list[float] = field(default_factory=list)
+    times_s: list[float] = field(default_factory=list)
     ms: list[float] = field(default_factory=list)
 
 
@@ -78,7 +81,6 @@ async def _person(seed: int, motion: str, frames: int) -> RunResult:
 
     from feedd.drivers.protocol import DriverOptions, FloatArray, Frame
     from feedd.drivers.registry import load_driver_factory
-    from feedd.errors import BadInput
     from feedd.vision.geometry import base_to_camera, project
     from feedd.vision.head_registration import load_do_maps
     from feedd.vision.head_tracker import HeadTracker, do_registrar
@@ -96,6 +98,7 @@ async def _person(seed: int, motion: str, frames: int) -> RunResult:
     trackers: dict[str, HeadTracker] = {}
     scores = {name: _Score() for name in ESTIMATORS}
     calibrated = False
+    calibrated_at = 0.0
     try:
         camera.set_rate(FRAME_HZ)
         taken = 0
@@ -114,7 +117,7 @@ async def _person(seed: int, motion: str, frames: int) -> RunResult:
                     trackers["do"] = HeadTracker(maps.model, do_registrar(maps))
                     if trackers["do"].update(frame) is None:  # posed from this frame's landmarks
                         raise BadInput("DO did not converge on the calibration frame")
-                    calibrated = True
+                    calibrated, calibrated_at = True, frame.stamp
                 except BadInput:
                     pass  # no face yet (the head turned away): the next frame
                 continue
@@ -145,6 +148,7 @@ async def _person(seed: int, motion: str, frames: int) -> RunResult:
                     score.missed += 1
                 else:
                     score.errors_m.append(float(np.linalg.norm(position - mouth)))
+                    score.times_s.append(round(frame.stamp - calibrated_at, 3))
             for name in ESTIMATORS:
                 if "+" in name:
                     scores[name].ms[-1] = sum(scores[part].ms[-1] for part in name.split("+"))
@@ -230,7 +234,10 @@ def report(options: EvalOptions, plan_: list[RunKwargs], results: list[RunResult
     def plot(path: Path) -> None:
         import matplotlib.pyplot as plt
 
-        fig, ax = plt.subplots(figsize=(9, 4.2))
+        # Above: the spread per person and estimator (as Table I); below: the error over time, per person.
+        fig = plt.figure(figsize=(11, 7.5))
+        grid = fig.add_gridspec(2, max(1, len(results)), height_ratios=(1.3, 1.0))
+        ax = fig.add_subplot(grid[0, :])
         width = 0.8 / len(ESTIMATORS)
         for j, name in enumerate(ESTIMATORS):
             data = [[100.0 * e for e in r["estimators"][name]["errors_m"]] or [float("nan")] for r in results]
@@ -242,7 +249,27 @@ def report(options: EvalOptions, plan_: list[RunKwargs], results: list[RunResult
         ax.set_xticks(range(len(results)), [f"P{i + 1}\n{k['motion']}" for i, k in enumerate(plan_)])
         ax.set_ylabel("mouth error under the mask (cm)")
         ax.set_title("Mouth under a masked rectangle, per simulated person (as Table I)")
-        ax.legend()
+        ax.legend(ncol=len(ESTIMATORS), fontsize="small")
+        first = None
+        for i, (k, r) in enumerate(zip(plan_, results, strict=True)):
+            over_time = fig.add_subplot(grid[1, i], sharey=first)
+            first = first or over_time
+            for j, name in enumerate(ESTIMATORS):
+                score = r["estimators"][name]
+                times: list[float] = []
+                errors: list[float] = []
+                for t, e in zip(score.get("times_s", []), score["errors_m"], strict=False):
+                    if times and t - times[-1] > 1.5 / FRAME_HZ:  # frames without a mouth: a gap
+                        times.append(math.nan)
+                        errors.append(math.nan)
+                    times.append(t)
+                    errors.append(100.0 * e)
+                over_time.plot(times, errors, color=f"C{j}", linewidth=0.9)
+            over_time.set_title(f"P{i + 1} {k['motion']}", fontsize="small")
+            over_time.set_xlabel("s", fontsize="small")
+            over_time.tick_params(labelsize="small")
+        if first is not None:
+            first.set_ylabel("error over time (cm)")
         fig.tight_layout()
         fig.savefig(path, dpi=110)
         plt.close(fig)
