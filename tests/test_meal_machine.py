@@ -202,6 +202,28 @@ async def test_a_go_during_the_calibration_after_start_meal_is_held_and_taken(
     await _wait_state(controller, State.WAITING_BITE)
 
 
+async def test_a_go_while_the_checked_spoon_goes_home_is_taken_too(
+    bite_mode: tuple[MealController, EventBus],
+) -> None:
+    """Found serving from the README: a go after the check, while the spoon went home (still
+    calibrating), was accepted and then lost: the meal stopped idle, asking for a go again."""
+    controller, bus = bite_mode
+    seen: list[str] = []
+    bus.listen(lambda e: seen.append(e.data["state"]) if e.kind is EventKind.STATE else None)
+    assert (await controller.submit(Command(CommandKind.START_MEAL, CommandSource.HTTP))).accepted
+    for _ in range(20_000):
+        motion = controller.loop.motion
+        if controller.state is State.CALIBRATING and motion is not None and motion.name == "home":
+            break
+        await controller.timers.next_tick()
+    else:
+        raise AssertionError("the calibration never went home")
+    go = await controller.submit(Command(CommandKind.GO, CommandSource.HTTP))
+    assert go.accepted and controller.status()["pending_go"] is True
+    await _wait_state(controller, State.ACQUIRING)
+    assert State.IDLE.value not in seen[seen.index(State.CALIBRATING.value) :], "the held go was lost"
+
+
 async def test_a_held_go_is_void_after_cancel(bite_mode: tuple[MealController, EventBus]) -> None:
     controller, _bus = bite_mode
     assert (await controller.submit(Command(CommandKind.START_MEAL, CommandSource.HTTP))).accepted

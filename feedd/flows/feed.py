@@ -730,6 +730,9 @@ class FeedFlow(Flow):
             await ctx.fire("calibrated_go")
             return
         await self._go_checked("home", ctx.home_goal())
+        if self.pending_go:  # the go came while the spoon went home: take it there, as idle would
+            await ctx.fire("calibrated_go")
+            return
         await ctx.fire("calibrated")
 
     async def _acquire(self) -> None:
