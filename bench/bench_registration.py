@@ -18,7 +18,7 @@ paper's initialisation); the count is reported. Errors, in cm against the sim's 
 - mouth:  the registered model's mouth (its mouth placed from the face box and depth at capture);
 - track:  the same with the mouth's constant offset at the first frame taken out, i.e. how well the
           registration follows the head's motion, apart from where the model put the mouth;
-- ms:     median per frame: the scene crop (feedd.vision.head_model.scene_cloud) and the registration.
+- ms:     median per frame: the scene crop (feedd.vision.head_tracker.head_scene) and the registration.
 
 Basin: on --basin-frames frames per run, from the method's reference pose there (its tracked pose
 refined by a long ICP, kept only if its track error is < 0.5 cm), starts moved by 1, 2, 4, 8 cm in a
@@ -50,7 +50,7 @@ from feedd.drivers.protocol import DriverOptions, FloatArray, Frame
 from feedd.motion.rotations import rotation_vector_to_matrix
 from feedd.vision.face import detect_faces
 from feedd.vision.geometry import base_to_camera
-from feedd.vision.head_model import HeadModel, build_head_model, scene_cloud
+from feedd.vision.head_model import HeadModel, build_head_model
 from feedd.vision.head_registration import (
     DEFAULT_DO_MAPS,
     IcpParams,
@@ -59,12 +59,11 @@ from feedd.vision.head_registration import (
     load_do_maps,
 )
 from feedd.vision.head_tracker import (
-    SCENE_MARGIN,
     HeadTracker,
     Register,
     do_registrar,
+    head_scene,
     icp_register,
-    scene_stride,
 )
 from sim.driver import create_driver
 
@@ -112,17 +111,6 @@ class Result:
     restarts: int = 0
     lost: int = 0  # frames with no converged pose even after a restart
     basin: dict[str, list[float]] = field(default_factory=dict)  # final track error (m) per start
-
-
-def _scene(model: HeadModel, shot: Shot, centre: FloatArray) -> FloatArray:
-    assert shot.frame.depth is not None
-    return scene_cloud(
-        shot.frame.depth,
-        shot.frame.intrinsics,
-        centre,
-        model.radius + SCENE_MARGIN,
-        scene_stride(shot.frame.intrinsics.width),
-    )
 
 
 def track(
@@ -182,7 +170,7 @@ def _basin(
     starts: int,
     result: Result,
 ) -> None:
-    scene = _scene(model, shot, pose[1])
+    scene = head_scene(model, shot.frame, pose[1])
     reference = icp(model.points, scene, *pose, IcpParams(max_iterations=200, tolerance=1e-6))
     rotation, translation = reference.rotation, reference.translation
 

@@ -34,9 +34,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.bench_registration import capture
 from feedd.vision.face import detect_faces
-from feedd.vision.head_model import build_head_model, coarser_model, scene_cloud
+from feedd.vision.head_model import build_head_model, coarser_model
 from feedd.vision.head_registration import DEFAULT_DO_MAPS, DoMaps, DoTrainingParams, save_do_maps, train_do
-from feedd.vision.head_tracker import SCENE_MARGIN, scene_stride
+from feedd.vision.head_tracker import head_scene
 
 # DO's feature has two entries per model point and each map is 6 x that: a 16 mm grid keeps a head at
 # about 300 points, so the 12 maps are 6 x 600 each and 3,000 samples over-determine them.
@@ -63,9 +63,7 @@ def main() -> None:
         sys.exit(f"no face in seed {args.seed}'s first frame")
     full = build_head_model(frame.depth, frame.intrinsics, faces[0])
     model = coarser_model(full, DO_MODEL_VOXEL)
-    scene = scene_cloud(
-        frame.depth, frame.intrinsics, full.centroid, full.radius + SCENE_MARGIN, scene_stride(width)
-    )
+    scene = head_scene(full, frame, full.centroid)
     gaps, _ = cKDTree(full.points + full.centroid).query(scene)
     clutter = scene[gaps > CLUTTER_GAP] - full.centroid
     bias = 100 * float(np.linalg.norm(full.mouth + full.centroid - shot.mouth_in_camera))

@@ -43,6 +43,20 @@ def scene_stride(width: int) -> int:
     return max(1, round(2 * width / 320))
 
 
+def head_scene(model: HeadModel, frame: Frame, centre: FloatArray) -> FloatArray:
+    """The frame's depth points within the head's reach of ``centre`` (optical frame: where the head is
+    thought to be), at ``scene_stride``. BadInput without depth or with the sphere behind the camera."""
+    if frame.depth is None:
+        raise BadInput("registering the head needs a depth frame")
+    return scene_cloud(
+        frame.depth,
+        frame.intrinsics,
+        centre,
+        model.radius + SCENE_MARGIN,
+        scene_stride(frame.intrinsics.width),
+    )
+
+
 def icp_register(params: IcpParams | None = None) -> Register:
     def register(model: HeadModel, scene: FloatArray, r: FloatArray, t: FloatArray) -> Registration:
         return icp(model.points, scene, r, t, params)
@@ -67,7 +81,6 @@ class HeadFix:
     """The registered head in one frame."""
 
     mouth: FloatArray  # (3,) base frame, m
-    mouth_in_camera: FloatArray  # (3,) the frame's optical frame
     pose: Pose
     registration: Registration
     restarted: bool  # from this frame's landmarks, not from the previous pose
@@ -127,21 +140,12 @@ class HeadTracker:
         if registered is None or not registered.converged:
             return None
         self.pose = (registered.rotation, registered.translation)
-        in_camera = self.model.mouth_at(*self.pose)
-        mouth = camera_to_base(in_camera, frame.camera_pose)
-        return HeadFix(mouth, in_camera, self.pose, registered, restarted)
+        mouth = camera_to_base(self.model.mouth_at(*self.pose), frame.camera_pose)
+        return HeadFix(mouth, self.pose, registered, restarted)
 
     def _from(self, frame: Frame, start: Pose) -> Registration | None:
-        assert frame.depth is not None
         try:
-            scene = scene_cloud(
-                frame.depth,
-                frame.intrinsics,
-                start[1],
-                self.model.radius + SCENE_MARGIN,
-                scene_stride(frame.intrinsics.width),
-            )
-            return self._register(self.model, scene, *start)
+            return self._register(self.model, head_scene(self.model, frame, start[1]), *start)
         except BadInput:  # nothing of the head there (too few points), or a start behind the camera
             return None
 

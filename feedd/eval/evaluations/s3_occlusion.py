@@ -130,28 +130,27 @@ async def _person(seed: int, motion: str, frames: int) -> RunResult:
             masked = Frame(rgb, depth, frame.stamp, frame.intrinsics, frame.camera_pose, frame.sequence)
             taken += 1
             found_by: dict[str, FloatArray | None] = {}
-            for name in ESTIMATORS:
+            for name in ESTIMATORS:  # the parts of "a+b" come before it
+                score = scores[name]
                 began = time.perf_counter()
-                if name == "plane":
-                    found = plane.estimate(masked)
-                    position = None if found is None else found.position
-                elif "+" in name:
+                if "+" in name:
                     first, second = name.split("+")
                     position = found_by[first] if found_by[first] is not None else found_by[second]
+                    score.ms.append(scores[first].ms[-1] + scores[second].ms[-1])
                 else:
-                    fix = trackers[name].update(masked)
-                    position = None if fix is None else fix.mouth
+                    if name == "plane":
+                        found = plane.estimate(masked)
+                        position = None if found is None else found.position
+                    else:
+                        fix = trackers[name].update(masked)
+                        position = None if fix is None else fix.mouth
+                    score.ms.append(1000.0 * (time.perf_counter() - began))
                 found_by[name] = position
-                score = scores[name]
-                score.ms.append(1000.0 * (time.perf_counter() - began))
                 if position is None:
                     score.missed += 1
                 else:
                     score.errors_m.append(float(np.linalg.norm(position - mouth)))
                     score.times_s.append(round(frame.stamp - calibrated_at, 3))
-            for name in ESTIMATORS:
-                if "+" in name:
-                    scores[name].ms[-1] = sum(scores[part].ms[-1] for part in name.split("+"))
     finally:
         camera.set_rate(0.0)
         await driver.close()
@@ -214,8 +213,8 @@ def report(options: EvalOptions, plan_: list[RunKwargs], results: list[RunResult
         tuple(rows),
     )
     overall_rows = []
+    frames = sum(r["frames"] for r in results)
     for name in ESTIMATORS:
-        frames = sum(r["frames"] for r in results)
         score: dict[str, Any] = {
             "missed": sum(r["estimators"][name]["missed"] for r in results),
             "errors_m": [e for r in results for e in r["estimators"][name]["errors_m"]],
